@@ -1,0 +1,1 @@
+"""The prioctl command-line interface (a thin click layer over the library)."""

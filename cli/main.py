@@ -1,0 +1,51 @@
+"""``prioctl``: record demonstrations, fit prioritized control laws, evaluate them.
+
+The CLI is a thin layer: every command calls the library, and a user mistake
+(:class:`prioctl.PrioctlError`) is printed as one line, exit status 1, no traceback.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+import prioctl
+from prioctl.errors import PrioctlError
+
+
+class PrioctlGroup(click.Group):
+    """A click group that turns library errors into one-line CLI errors."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except PrioctlError as exc:
+            raise click.ClickException(str(exc)) from None
+        except OSError as exc:
+            where = f" {exc.filename}" if exc.filename else ""
+            raise click.ClickException(f"{exc.strerror or exc}{where}") from None
+
+
+@click.group(cls=PrioctlGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(prioctl.__version__, "--version", prog_name="prioctl")
+def cli() -> None:
+    """Learn prioritized control laws over motor primitives (Kober & Peters 2012).
+
+    The pipeline is record -> fit -> eval.  Start with `prioctl robot check` to see the
+    robot model and how closely MuJoCo and Pinocchio agree on it.
+    """
+
+
+def _register() -> None:
+    from prioctl_cli.robot import robot
+
+    cli.add_command(robot)
+
+
+_register()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli(prog_name="prioctl")

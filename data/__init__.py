@@ -1,0 +1,1 @@
+"""Robot and scene descriptions (MJCF) and presets (TOML) shipped with prioctl."""

@@ -1,0 +1,248 @@
+"""Presets: a robot, its task site, task spaces, gains and DMP constants, declared in TOML.
+
+A preset is the one place a user declares their robot and tasks; nothing about the WAM or
+ball bouncing is hard-coded elsewhere.  ``load_preset("bouncing")`` loads the shipped
+default; ``load_preset("path/to/my.toml")`` a user's own.  Paths inside a preset are
+relative to the preset file.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import PresetError, UnknownNameError
+from prioctl.tasks import TaskSpace
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from prioctl.robot import Robot
+
+    FloatArray = NDArray[np.float64]
+
+DEFAULT_PRESET = "bouncing"
+
+
+def data_dir() -> Path:
+    """The folder of shipped robot/scene descriptions and presets (``data/``)."""
+    return Path(str(resources.files("prioctl_data")))
+
+
+def shipped_presets() -> tuple[str, ...]:
+    """Names of the presets shipped in ``data/``."""
+    return tuple(sorted(p.stem for p in data_dir().glob("*.toml")))
+
+
+@dataclass(frozen=True)
+class PrimitiveSpec:
+    """A primitive as declared in a preset: its task space and DMP feedback gains."""
+
+    task: TaskSpace
+    kp: float  # [1/s²] PD feedback on the DMP state
+    kd: float  # [1/s]
+
+    @property
+    def name(self) -> str:
+        return self.task.name
+
+
+@dataclass(frozen=True)
+class DMPConstants:
+    """Constants shared by every primitive's DMP (paper Sect. II)."""
+
+    n_basis: int
+    alpha_z: float
+    alpha_g: float
+    beta_g: float
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A loaded, validated preset.  Build with :func:`load_preset`."""
+
+    name: str
+    path: Path
+    text: str  # the TOML text, embedded in every file written with this preset
+    mjcf_path: Path
+    scene_path: Path
+    site: str
+    joints: tuple[str, ...]  # the controlled joints, in the MJCF's order
+    q0: FloatArray  # (nq,) [rad]
+    kp_null: FloatArray  # (nq,) [1/s²]
+    kd_null: FloatArray  # (nq,) [1/s]
+    control_rate: float  # [Hz]
+    physics_timestep: float  # [s]
+    dmp: DMPConstants
+    primitives: dict[str, PrimitiveSpec]  # in declared order
+    ball_body: str
+    ball_radius: float  # [m]
+
+    @property
+    def primitive_names(self) -> tuple[str, ...]:
+        return tuple(self.primitives)
+
+    @cached_property
+    def mjcf_text(self) -> str:
+        return self.mjcf_path.read_text(encoding="utf-8")
+
+    def robot(self) -> Robot:
+        """The Pinocchio robot of this preset (checked against q0's length)."""
+        from prioctl.robot import Robot
+
+        robot = Robot(self.mjcf_text, self.site, source=str(self.mjcf_path))
+        for name in self.joints:
+            if name not in robot.joint_names:
+                raise UnknownNameError(
+                    "joint", name, robot.joint_names, where=f"{self.path} [robot].joints"
+                )
+        if tuple(self.joints) != robot.joint_names:
+            raise PresetError(
+                f"{self.path} [robot].joints: must list every joint of {self.mjcf_path.name} "
+                f"in order {list(robot.joint_names)}, got {list(self.joints)}"
+            )
+        if robot.nq != self.q0.shape[0]:
+            raise PresetError(
+                f"{self.path}: [robot] q0 has {self.q0.shape[0]} entries but "
+                f"{self.mjcf_path.name} has {robot.nq} joints {list(robot.joint_names)}"
+            )
+        return robot
+
+    def primitive(self, name: str) -> PrimitiveSpec:
+        try:
+            return self.primitives[name]
+        except KeyError:
+            raise UnknownNameError("primitive", name, self.primitives, where=str(self.path)) from None
+
+
+def _get(table: dict[str, Any], key: str, where: str, kind: type | tuple[type, ...]) -> Any:
+    if key not in table:
+        raise PresetError(f"{where}: missing key {key!r}")
+    value = table[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+        raise PresetError(f"{where}.{key}: expected {names}, got {value!r}")
+    return value
+
+
+def _per_joint(value: Any, n: int, where: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise PresetError(f"{where}: expected one non-negative number or {n} of them, got {value!r}")
+    return arr
+
+
+def _positive(value: float, where: str) -> float:
+    if not (np.isfinite(value) and value > 0):
+        raise PresetError(f"{where}: must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _resolve(name_or_path: str | os.PathLike[str]) -> Path:
+    s = str(name_or_path)
+    if s.endswith(".toml") or os.sep in s or "/" in s:
+        p = Path(s)
+        if not p.is_file():
+            raise PresetError(f"Preset file {p} does not exist")
+        return p
+    p = data_dir() / f"{s}.toml"
+    if not p.is_file():
+        raise UnknownNameError("preset", s, shipped_presets())
+    return p
+
+
+def load_preset(name_or_path: str | os.PathLike[str] = DEFAULT_PRESET) -> Preset:
+    """Load a shipped preset by name or a user's preset by path.
+
+    Raises:
+        UnknownNameError: an unknown preset name (lists the shipped ones).
+        PresetError: a missing file, a TOML syntax error, a missing or ill-typed key.
+    """
+    path = _resolve(name_or_path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PresetError(f"{path}: not valid TOML: {exc}") from None
+    return _parse(doc, path, text)
+
+
+def _parse(doc: dict[str, Any], path: Path, text: str) -> Preset:
+    w = str(path)
+    robot = _get(doc, "robot", w, dict)
+    mjcf_path = path.parent / _get(robot, "mjcf", f"{w} [robot]", str)
+    scene_path = path.parent / _get(robot, "scene", f"{w} [robot]", str)
+    for p, key in ((mjcf_path, "mjcf"), (scene_path, "scene")):
+        if not p.is_file():
+            raise PresetError(f"{w} [robot].{key}: file {p} does not exist")
+    q0 = np.asarray(_get(robot, "q0", f"{w} [robot]", list), dtype=float)
+    if q0.ndim != 1 or not np.all(np.isfinite(q0)):
+        raise PresetError(f"{w} [robot].q0: expected a list of finite numbers, got {robot['q0']!r}")
+    n = q0.shape[0]
+    control = _get(doc, "control", w, dict)
+    rate = _positive(_get(control, "rate", f"{w} [control]", (int, float)), f"{w} [control].rate")
+    dt = _positive(
+        _get(control, "physics_timestep", f"{w} [control]", (int, float)),
+        f"{w} [control].physics_timestep",
+    )
+    substeps = 1.0 / (rate * dt)
+    if abs(substeps - round(substeps)) > 1e-9 * substeps:
+        raise PresetError(
+            f"{w} [control]: rate {rate} Hz does not divide the physics rate {1 / dt:g} Hz"
+        )
+    null = _get(doc, "nullspace", w, dict)
+    kp_null = _per_joint(_get(null, "kp", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kp")
+    kd_null = _per_joint(_get(null, "kd", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kd")
+    dmp_t = _get(doc, "dmp", w, dict)
+    n_basis = _get(dmp_t, "n_basis", f"{w} [dmp]", int)
+    if n_basis < 1:
+        raise PresetError(f"{w} [dmp].n_basis: must be ≥ 1, got {n_basis}")
+    dmp = DMPConstants(
+        n_basis=n_basis,
+        alpha_z=_positive(_get(dmp_t, "alpha_z", f"{w} [dmp]", (int, float)), f"{w} [dmp].alpha_z"),
+        alpha_g=_positive(_get(dmp_t, "alpha_g", f"{w} [dmp]", (int, float)), f"{w} [dmp].alpha_g"),
+        beta_g=_positive(_get(dmp_t, "beta_g", f"{w} [dmp]", (int, float)), f"{w} [dmp].beta_g"),
+    )
+    prims_t = _get(doc, "primitives", w, dict)
+    if not prims_t:
+        raise PresetError(f"{w} [primitives]: declare at least one primitive")
+    prims: dict[str, PrimitiveSpec] = {}
+    for name, table in prims_t.items():
+        pw = f"{w} [primitives.{name}]"
+        if not isinstance(table, dict):
+            raise PresetError(f"{pw}: expected a table")
+        comps = _get(table, "components", pw, list)
+        task = TaskSpace(name, tuple(str(c) for c in comps))
+        prims[name] = PrimitiveSpec(
+            task=task,
+            kp=float(_get(table, "kp", pw, (int, float))),
+            kd=float(_get(table, "kd", pw, (int, float))),
+        )
+    ball = doc.get("ball", {})
+    return Preset(
+        name=str(doc.get("name", path.stem)),
+        path=path,
+        text=text,
+        mjcf_path=mjcf_path,
+        scene_path=scene_path,
+        site=_get(robot, "site", f"{w} [robot]", str),
+        joints=tuple(str(j) for j in _get(robot, "joints", f"{w} [robot]", list)),
+        q0=q0,
+        kp_null=kp_null,
+        kd_null=kd_null,
+        control_rate=rate,
+        physics_timestep=dt,
+        dmp=dmp,
+        primitives=prims,
+        ball_body=str(ball.get("body", "ball")),
+        ball_radius=float(ball.get("radius", 0.02)),
+    )

@@ -1,0 +1,335 @@
+"""The analytic teacher: a prioritized operational-space controller on the robot model.
+
+Given task accelerations in priority order (highest first), the teacher returns the
+joint acceleration q̈ = u that
+
+1. meets the highest-priority task exactly (J₁ q̈ + J̇₁ q̇ = ẍ₁) where it is reachable,
+2. meets each lower task as well as it can without disturbing the ones above it,
+3. and otherwise stays as close as possible to the null-space control
+   u₀ = −K_D q̇ − K_P (q − q₀) in the metric N (the paper's Eq. (program),
+   after Peters et al. 2008),
+
+plus an optional exploration term ξ projected into the null space left by all tasks.
+
+Metric.  With S any square root of N⁻¹ (S Sᵀ = N⁻¹) and u = u₀ + S v, the N-norm of
+u − u₀ is the Euclidean norm of v, so the hierarchy is solved with ordinary
+(Euclidean) pseudo-inverses of A_k = J_k S.  N = I gives S = I; N = M(q) gives
+S = L⁻ᵀ with M = L Lᵀ; N = M(q)⁻¹ gives S = L.
+
+Hierarchy (Siciliano & Slotine 1991 recursion, in v):
+    v ← 0, P ← I
+    for each task k:  Â = A_k P;  v ← v + Â⁺ (b_k − A_k v);  P ← P − Â⁺ Â
+with b_k = ẍ_k − J̇_k q̇ − J_k u₀.  Since P is an orthogonal projector onto the common
+null space of the tasks above k, A_j Â⁺ = 0 for j < k: a lower task never changes the
+acceleration of a higher one.  Exploration: u += S P S⁻¹ ξ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from scipy.linalg import lapack as _lapack
+
+from prioctl.errors import InvalidParameterError, ShapeMismatchError
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    FloatArray = NDArray[np.float64]
+
+Metric = Literal["identity", "inertia", "inverse-inertia"]
+METRICS: tuple[str, ...] = ("identity", "inertia", "inverse-inertia")
+
+
+@dataclass(frozen=True)
+class TaskTarget:
+    """One task's row block for the teacher at the current state.
+
+    Attributes:
+        jacobian: J(q), shape (m, nv).
+        drift: J̇ q̇, shape (m,).
+        xdd: desired task acceleration ẍ, shape (m,).
+    """
+
+    jacobian: FloatArray
+    drift: FloatArray
+    xdd: FloatArray
+
+
+def nullspace_control(
+    q: FloatArray, qd: FloatArray, q0: FloatArray, kp: FloatArray, kd: FloatArray
+) -> FloatArray:
+    """The null-space control u₀ = −K_D q̇ − K_P (q − q₀) [rad/s²] (paper Sect. III)."""
+    return -kd * qd - kp * (q - q0)
+
+
+def _truncated_pinv(a: FloatArray, tol: float) -> FloatArray:
+    """Pseudo-inverse of a wide matrix a (m, n), dropping singular values ≤ tol."""
+    g = a @ a.T  # (m, m)
+    w, v = np.linalg.eigh(g)
+    keep = w > tol * tol
+    if keep.all():
+        return a.T @ ((v / w) @ v.T)
+    vk = v[:, keep]
+    return a.T @ ((vk / w[keep]) @ vk.T)
+
+
+_FAST_MARGIN = 100.0
+"""The stacked fast path is taken only when every Cholesky pivot clears the truncation
+threshold by this factor, so that the recursion would have truncated nothing."""
+
+
+class PrioritizedTeacher:
+    """Prioritized operational-space control on an inertia model.
+
+    Args:
+        metric: N in ‖u − u₀‖_N: ``"identity"``, ``"inertia"`` (M(q)) or
+            ``"inverse-inertia"`` (M(q)⁻¹).
+        rcond: singular values of a projected task Jacobian J_k S P below
+            ``rcond × ‖J_k S‖_F`` are treated as zero (that direction of task k is in
+            conflict with higher tasks and is given up), which keeps commands bounded near
+            singularities and conflicts.
+
+    When all tasks together are well conditioned (every pivot of the Cholesky factor of
+    A Aᵀ, rows in priority order, is far above the threshold) the hierarchy meets every
+    task exactly, and its result is the minimum-norm solution of the stacked system
+    (each recursion increment lies in the row space of the stacked A).  That case is
+    solved with one Cholesky factorization; any conflict falls back to the recursion.
+    """
+
+    def __init__(self, metric: Metric = "identity", *, rcond: float = 1e-6) -> None:
+        if metric not in METRICS:
+            raise InvalidParameterError("metric", "PrioritizedTeacher", f"one of {METRICS}", metric)
+        if not (0.0 <= rcond < 1.0):
+            raise InvalidParameterError("rcond", "PrioritizedTeacher", "in [0, 1)", rcond)
+        self.metric: Metric = metric
+        self.rcond = float(rcond)
+        self.needs_mass = metric != "identity"
+        self._fast_thresh = (_FAST_MARGIN * self.rcond) ** 2
+
+    def solve(
+        self,
+        tasks: Sequence[TaskTarget],
+        u0: FloatArray,
+        *,
+        mass: FloatArray | None = None,
+        exploration: FloatArray | None = None,
+        method: Literal["auto", "recursive"] = "auto",
+    ) -> FloatArray:
+        """Joint accelerations u for tasks in priority order (highest first).
+
+        Args:
+            tasks: the task blocks, highest priority first.
+            u0: null-space control, shape (nv,).
+            mass: M(q), shape (nv, nv); needed for the inertia metrics.
+            exploration: ξ, shape (nv,), added in the null space of all tasks.
+            method: ``"auto"`` (stacked fast path when it is exact) or ``"recursive"``.
+
+        Returns:
+            u = q̈, shape (nv,) [rad/s²].
+        """
+        nv = u0.shape[0]
+        for k, task in enumerate(tasks):
+            m = task.xdd.shape[0] if task.xdd.ndim == 1 else -1
+            if task.jacobian.shape != (m, nv) or task.drift.shape != (m,):
+                raise ShapeMismatchError(
+                    f"task {k} (jacobian, drift, xdd)",
+                    f"((m, {nv}), (m,), (m,))",
+                    (task.jacobian.shape, task.drift.shape, task.xdd.shape),
+                )
+        if not tasks:
+            jac = np.zeros((0, nv))
+            rhs = np.zeros(0)
+        else:
+            jac = np.vstack([t.jacobian for t in tasks])
+            rhs = np.concatenate([t.xdd - t.drift for t in tasks])
+        sizes = tuple(t.xdd.shape[0] for t in tasks)
+        return self.solve_stacked(
+            jac, rhs, sizes, u0, mass=mass, exploration=exploration, method=method
+        )
+
+    def solve_stacked(
+        self,
+        jacobian: FloatArray,
+        rhs: FloatArray,
+        sizes: tuple[int, ...],
+        u0: FloatArray,
+        *,
+        mass: FloatArray | None = None,
+        exploration: FloatArray | None = None,
+        method: Literal["auto", "recursive"] = "auto",
+    ) -> FloatArray:
+        """:meth:`solve` on stacked arrays (the control-loop path).
+
+        Args:
+            jacobian: task Jacobians stacked in priority order, shape (M, nv).
+            rhs: ẍ − J̇q̇ stacked the same way, shape (M,).
+            sizes: rows of each task, summing to M.
+            u0: null-space control, shape (nv,).
+            mass, exploration, method: as in :meth:`solve`.
+        """
+        nv = u0.shape[0]
+        s_factor: FloatArray | None = None
+        if self.needs_mass:
+            if mass is None:
+                raise InvalidParameterError(
+                    "mass", "PrioritizedTeacher.solve", f"given for metric {self.metric!r}", None
+                )
+            s_factor, info = _lapack.dpotrf(mass, lower=1, clean=1)
+            if info != 0:
+                raise InvalidParameterError(
+                    "mass", "PrioritizedTeacher.solve", "symmetric positive definite", "M(q)"
+                )
+        if jacobian.shape[0] == 0:
+            return u0 if exploration is None else u0 + exploration
+        a = self._to_v(jacobian, s_factor)  # (M, nv) = J S
+        b = rhs - jacobian @ u0
+        v: FloatArray | None = None
+        p: FloatArray | None = None
+        if method == "auto" and a.shape[0] <= nv:
+            v, p_apply = self._fast(a, b)
+            if v is not None:
+                u = u0 + self._from_v(v, s_factor)
+                if exploration is not None:
+                    u = u + self._project(exploration, s_factor, p_apply)
+                return u
+        v, p = self._recursive(a, b, sizes, nv)
+        u = u0 + self._from_v(v, s_factor)
+        if exploration is not None:
+            proj = p
+
+            def p_apply(x: FloatArray) -> FloatArray:
+                return x if proj is None else proj @ x
+
+            u = u + self._project(exploration, s_factor, p_apply)
+        return u
+
+    # -- pieces -----------------------------------------------------------------------------
+    def _to_v(self, jac: FloatArray, lower: FloatArray | None) -> FloatArray:
+        """A = J S."""
+        if lower is None:
+            return jac
+        if self.metric == "inverse-inertia":  # S = L
+            return jac @ lower
+        # S = L⁻ᵀ: A = J L⁻ᵀ = (L⁻¹ Jᵀ)ᵀ
+        x, _ = _lapack.dtrtrs(lower, jac.T, lower=1)
+        return np.asarray(x.T)
+
+    def _from_v(self, v: FloatArray, lower: FloatArray | None) -> FloatArray:
+        """S v."""
+        if lower is None:
+            return v
+        if self.metric == "inverse-inertia":
+            return lower @ v
+        x, _ = _lapack.dtrtrs(lower, v, lower=1, trans=1)
+        return np.asarray(x)
+
+    def _project(
+        self,
+        xi: FloatArray,
+        lower: FloatArray | None,
+        p_apply: Callable[[FloatArray], FloatArray],
+    ) -> FloatArray:
+        """S P S⁻¹ ξ: ξ moved into the null space of every task."""
+        if xi.ndim != 1 or (lower is not None and xi.shape[0] != lower.shape[0]):
+            raise ShapeMismatchError("exploration", "(nv,)", xi.shape)
+        if lower is None:
+            return p_apply(xi)
+        if self.metric == "inverse-inertia":  # S⁻¹ ξ = L⁻¹ ξ
+            s_inv, _ = _lapack.dtrtrs(lower, xi, lower=1)
+        else:  # S⁻¹ ξ = Lᵀ ξ
+            s_inv = lower.T @ xi
+        return self._from_v(p_apply(np.asarray(s_inv)), lower)
+
+    def _fast(
+        self, a: FloatArray, b: FloatArray
+    ) -> tuple[FloatArray | None, Callable[[FloatArray], FloatArray]]:
+        """Stacked minimum-norm solve when no task direction is near conflict."""
+        g = a @ a.T
+        c, info = _lapack.dpotrf(g, lower=1, clean=1)
+        if info != 0:
+            return None, _identity
+        dc = c.diagonal()
+        if not (dc * dc > self._fast_thresh * g.diagonal()).all():
+            return None, _identity
+        y, _ = _lapack.dpotrs(c, b, lower=1)
+        v = a.T @ y
+        # one step of iterative refinement: G = A Aᵀ squares A's condition number
+        y, _ = _lapack.dpotrs(c, b - a @ v, lower=1)
+        v = v + a.T @ y
+
+        def p_apply(x: FloatArray) -> FloatArray:
+            z, _ = _lapack.dpotrs(c, a @ x, lower=1)
+            return np.asarray(x - a.T @ z)
+
+        return np.asarray(v), p_apply
+
+    def _recursive(
+        self, a: FloatArray, b: FloatArray, sizes: tuple[int, ...], nv: int
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """The task-priority recursion; returns v and the final null-space projector."""
+        if sum(sizes) != a.shape[0]:
+            raise ShapeMismatchError("sizes", f"summing to {a.shape[0]}", sizes)
+        v = np.zeros(nv)
+        p: FloatArray | None = None  # None means identity
+        start = 0
+        for m in sizes:
+            a_k = a[start : start + m]
+            b_k = b[start : start + m] - a_k @ v
+            start += m
+            a_hat = a_k if p is None else a_k @ p
+            tol = self.rcond * float(np.sqrt(np.sum(a_k * a_k)))  # ‖A_k‖_F ≥ σ_max(A_k)
+            a_pinv = _truncated_pinv(a_hat, tol)  # (nv, m)
+            v = v + a_pinv @ b_k
+            p = (np.eye(nv) if p is None else p) - a_pinv @ a_hat
+        return v, p
+
+
+def _identity(x: FloatArray) -> FloatArray:
+    return x
+
+
+class SmoothNoise:
+    """Smooth exploration noise: a sum of random sinusoids per dimension.
+
+    Each dimension is Σ_j a_j sin(2π f_j t + φ_j) with frequencies uniform in
+    [f_min, f_max] and random phases, scaled to an RMS of ``sigma``.  Deterministic in
+    t for a given generator state, so a recording is reproducible from its seed.
+
+    Args:
+        dim: number of dimensions.
+        sigma: RMS amplitude per dimension [rad/s²].
+        rng: the random generator (all random choices come from it).
+        f_min, f_max: frequency band [Hz].
+        n_waves: sinusoids per dimension.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        sigma: float,
+        rng: np.random.Generator,
+        *,
+        f_min: float = 0.2,
+        f_max: float = 2.0,
+        n_waves: int = 5,
+    ) -> None:
+        if dim < 1:
+            raise InvalidParameterError("dim", "SmoothNoise", "≥ 1", dim)
+        if sigma < 0:
+            raise InvalidParameterError("sigma", "SmoothNoise", "≥ 0", sigma)
+        if not (0 < f_min <= f_max):
+            raise InvalidParameterError("f_min", "SmoothNoise", f"in (0, f_max={f_max}]", f_min)
+        if n_waves < 1:
+            raise InvalidParameterError("n_waves", "SmoothNoise", "≥ 1", n_waves)
+        self.freq = 2.0 * np.pi * rng.uniform(f_min, f_max, size=(n_waves, dim))  # [rad/s]
+        self.phase = rng.uniform(0.0, 2.0 * np.pi, size=(n_waves, dim))
+        # RMS of a sum of n unit sinusoids is sqrt(n / 2)
+        self.amp = sigma / np.sqrt(n_waves / 2.0)
+
+    def __call__(self, t: float) -> FloatArray:
+        """The noise at time t [s], shape (dim,)."""
+        return np.asarray(self.amp * np.sin(self.freq * t + self.phase).sum(axis=0))
