@@ -38,7 +38,7 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from prioctl_cli.robot import robot
+    from .robot import robot
 
     cli.add_command(robot)
 

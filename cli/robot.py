@@ -49,20 +49,28 @@ def check(preset_name: str, samples: int, seed: int) -> None:
     echo = click.echo
     echo(f"preset      {preset.name}  ({preset.path})")
     echo(f"robot       {preset.mjcf_path.name}  sha256 {rob.sha256[:16]}…  site {rob.site!r}")
-    echo(f"scene       {preset.scene_path.name}  physics dt {preset.physics_timestep * 1e3:g} ms,"
-         f" control {preset.control_rate:g} Hz ({sim.substeps} substeps)")
+    echo(
+        f"scene       {preset.scene_path.name}  physics dt {preset.physics_timestep * 1e3:g} ms,"
+        f" control {preset.control_rate:g} Hz ({sim.substeps} substeps)"
+    )
     echo("joints      name    lower [rad]  upper [rad]  torque limit [N m]")
-    for name, lo, hi, tl in zip(rob.joint_names, rob.lower, rob.upper, sim.torque_limit, strict=True):
+    for name, lo, hi, tl in zip(
+        rob.joint_names, rob.lower, rob.upper, sim.torque_limit, strict=True
+    ):
         echo(f"            {name:<6} {lo:>11.3f}  {hi:>11.3f}  {tl:>18.1f}")
     tasks = [p.task for p in preset.primitives.values()]
     for spec in preset.primitives.values():
-        echo(f"primitive   {spec.name:<7} {', '.join(spec.task.components)}"
-             f"  (kp {spec.kp:g}, kd {spec.kd:g})")
+        echo(
+            f"primitive   {spec.name:<7} {', '.join(spec.task.components)}"
+            f"  (kp {spec.kp:g}, kd {spec.kd:g})"
+        )
     rep = posture_report(rob, preset.q0, tasks)
     echo(f"q0          {np.array2string(preset.q0, precision=3, separator=', ')} rad")
-    echo(f"            site {np.array2string(rep.position, precision=3, separator=', ')} m,"
-         f" tilt {np.degrees(rep.tilt):.2f} deg, sigma_min(J) {rep.sigma_min:.3f},"
-         f" joint-limit margin {rep.limit_margin:.2f} rad")
+    echo(
+        f"            site {np.array2string(rep.position, precision=3, separator=', ')} m,"
+        f" tilt {np.degrees(rep.tilt):.2f} deg, sigma_min(J) {rep.sigma_min:.3f},"
+        f" joint-limit margin {rep.limit_margin:.2f} rad"
+    )
     agr = compare_models(rob, n=samples, seed=seed)
     echo(f"agreement   MuJoCo vs Pinocchio, {agr.n} random configurations (seed {seed}):")
     echo(f"            site position  max |d| {agr.position:.1e} m")

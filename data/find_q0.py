@@ -1,6 +1,6 @@
 """Find the default posture q0 of the bouncing preset (prints a TOML line to paste).
 
-    python data/find_q0.py [--seed 0] [--height 0.45]
+python data/find_q0.py [--seed 0] [--height 0.45]
 """
 
 from __future__ import annotations

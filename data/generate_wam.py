@@ -65,7 +65,9 @@ def _segment(i: int) -> tuple[float, float, float]:
     return (DH_A[i], 0.0, DH_D[i])
 
 
-def _inertia(i: int) -> tuple[tuple[float, float, float], tuple[float, float, float, float, float, float]]:
+def _inertia(
+    i: int,
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float, float, float]]:
     """Centre of mass and full inertia (xx yy zz xy xz yz) of link i, a solid cylinder.
 
     The cylinder runs along link i's DH segment (0 -> (a, 0, d)); it has the link's
@@ -104,8 +106,10 @@ def generate() -> str:
     w('    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>')
     w("  </default>")
     w("  <worldbody>")
-    w('    <geom name="pedestal" type="cylinder" size="0.09 0.25" pos="0 0 -0.34"'
-      ' rgba="0.3 0.3 0.33 1"/>')
+    w(
+        '    <geom name="pedestal" type="cylinder" size="0.09 0.25" pos="0 0 -0.34"'
+        ' rgba="0.3 0.3 0.33 1"/>'
+    )
     indent = "    "
     for i in range(7):
         if i == 0:
@@ -117,28 +121,37 @@ def generate() -> str:
         w(f'{indent}<body name="link{i + 1}" pos="{_vec(*pos)}" quat="{_vec(*quat)}">')
         inner = indent + "  "
         com, full = _inertia(i)
-        w(f'{inner}<inertial pos="{_vec(*com)}" mass="{_fmt(LINK_MASS[i])}"'
-          f' fullinertia="{_vec(*full)}"/>')
+        w(
+            f'{inner}<inertial pos="{_vec(*com)}" mass="{_fmt(LINK_MASS[i])}"'
+            f' fullinertia="{_vec(*full)}"/>'
+        )
         lo, hi = JOINT_RANGE[i]
         w(f'{inner}<joint name="j{i + 1}" type="hinge" axis="0 0 1" range="{_vec(lo, hi)}"/>')
         end = _segment(i)
         r = LINK_RADIUS[i]
         if math.hypot(end[0], end[2]) > 1e-9:
-            w(f'{inner}<geom name="link{i + 1}_geom" type="capsule" size="{_fmt(r)}"'
-              f' fromto="0 0 0 {_vec(*end)}"/>')
+            w(
+                f'{inner}<geom name="link{i + 1}_geom" type="capsule" size="{_fmt(r)}"'
+                f' fromto="0 0 0 {_vec(*end)}"/>'
+            )
         else:
             w(f'{inner}<geom name="link{i + 1}_geom" type="sphere" size="{_fmt(r)}"/>')
         if i == 6:
             # Racket on the flange frame 7 = F_7 (alpha_7 = 0, so only a z offset).
             zc = DH_D[6] + RACKET_HANDLE
-            w(f'{inner}<geom name="racket_handle" type="cylinder" size="0.01 {_fmt(RACKET_HANDLE / 2)}"'
-              f' pos="0 0 {_fmt(DH_D[6] + RACKET_HANDLE / 2)}"/>')
-            w(f'{inner}<geom name="racket" type="cylinder"'
-              f' size="{_fmt(RACKET_RADIUS)} {_fmt(RACKET_HALF_THICKNESS)}" pos="0 0 {_fmt(zc)}"'
-              ' contype="1" conaffinity="1" rgba="0.8 0.1 0.1 1"/>')
+            w(
+                f'{inner}<geom name="racket_handle" type="cylinder"'
+                f' size="0.01 {_fmt(RACKET_HANDLE / 2)}"'
+                f' pos="0 0 {_fmt(DH_D[6] + RACKET_HANDLE / 2)}"/>'
+            )
+            w(
+                f'{inner}<geom name="racket" type="cylinder"'
+                f' size="{_fmt(RACKET_RADIUS)} {_fmt(RACKET_HALF_THICKNESS)}" pos="0 0 {_fmt(zc)}"'
+                ' contype="1" conaffinity="1" rgba="0.8 0.1 0.1 1"/>'
+            )
             w(f'{inner}<site name="racket_centre" pos="0 0 {_fmt(zc)}" size="0.01"/>')
         indent = inner
-    for i in range(6, -1, -1):
+    for _ in range(7):
         indent = indent[:-2]
         w(f"{indent}</body>")
     w("  </worldbody>")

@@ -119,7 +119,9 @@ class Preset:
         try:
             return self.primitives[name]
         except KeyError:
-            raise UnknownNameError("primitive", name, self.primitives, where=str(self.path)) from None
+            raise UnknownNameError(
+                "primitive", name, self.primitives, where=str(self.path)
+            ) from None
 
 
 def _get(table: dict[str, Any], key: str, where: str, kind: type | tuple[type, ...]) -> Any:
@@ -137,7 +139,9 @@ def _per_joint(value: Any, n: int, where: str) -> FloatArray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise PresetError(f"{where}: expected one non-negative number or {n} of them, got {value!r}")
+        raise PresetError(
+            f"{where}: expected one non-negative number or {n} of them, got {value!r}"
+        )
     return arr
 
 
@@ -200,8 +204,12 @@ def _parse(doc: dict[str, Any], path: Path, text: str) -> Preset:
             f"{w} [control]: rate {rate} Hz does not divide the physics rate {1 / dt:g} Hz"
         )
     null = _get(doc, "nullspace", w, dict)
-    kp_null = _per_joint(_get(null, "kp", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kp")
-    kd_null = _per_joint(_get(null, "kd", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kd")
+    kp_null = _per_joint(
+        _get(null, "kp", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kp"
+    )
+    kd_null = _per_joint(
+        _get(null, "kd", f"{w} [nullspace]", (int, float, list)), n, f"{w} [nullspace].kd"
+    )
     dmp_t = _get(doc, "dmp", w, dict)
     n_basis = _get(dmp_t, "n_basis", f"{w} [dmp]", int)
     if n_basis < 1:

@@ -110,7 +110,8 @@ class Robot:
         self.nv = int(self.model.nv)
         if self.nq != self.nv:
             raise ModelError(
-                f"{source}: only revolute/prismatic joints are supported (nq={self.nq}, nv={self.nv})"
+                f"{source}: only revolute/prismatic joints are supported"
+                f" (nq={self.nq}, nv={self.nv})"
             )
         self.lower = np.array(self.model.lowerPositionLimit, dtype=float)  # (nq,) [rad]
         self.upper = np.array(self.model.upperPositionLimit, dtype=float)  # (nq,) [rad]
@@ -150,19 +151,23 @@ class Robot:
         """Site position (3,) [m] and rotation (3, 3) at q."""
         pin = self._pin
         pin.forwardKinematics(self.model, self.data, q)
-        pose = pin.updateFramePlacement(self.model, self.data, self.frame_id).homogeneous
+        pose: FloatArray = pin.updateFramePlacement(
+            self.model, self.data, self.frame_id
+        ).homogeneous
         return pose[:3, 3], pose[:3, :3]
 
     # -- dynamics -------------------------------------------------------------------------
     def mass_matrix(self, q: FloatArray) -> FloatArray:
         """Joint-space inertia M(q) (nv, nv), symmetric, by CRBA."""
-        m = np.array(self._pin.crba(self.model, self.data, q))
+        m: FloatArray = self._pin.crba(self.model, self.data, q)
         return np.triu(m) + np.triu(m, 1).T
 
     def inverse_dynamics(self, q: FloatArray, qd: FloatArray, qdd: FloatArray) -> FloatArray:
         """Torques τ = M(q) q̈ + C(q, q̇) q̇ + g(q) (nv,) [N m], by RNEA."""
-        return np.array(self._pin.rnea(self.model, self.data, q, qd, qdd))
+        tau: FloatArray = self._pin.rnea(self.model, self.data, q, qd, qdd)
+        return tau
 
     def limit_margin(self, q: FloatArray) -> FloatArray:
         """Distance of each joint to its nearer limit (nq,) [rad]; negative outside."""
-        return np.minimum(q - self.lower, self.upper - q)
+        margin: FloatArray = np.minimum(q - self.lower, self.upper - q)
+        return margin

@@ -13,6 +13,7 @@ drift is α₀ × n + ω × (ω × n), with α₀ = J̇_ω q̇ the site's angula
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
@@ -163,10 +164,12 @@ class TaskStack:
         self.rows = np.array(stack_tasks(self.tasks), dtype=np.intp)
         self.sizes = tuple(t.dim for t in self.tasks)
         bounds = np.cumsum((0, *self.sizes))
-        self.slices = tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True))
+        self.slices = tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(bounds))
         self.dim = int(bounds[-1])
 
     def evaluate(self, site: SiteQuantities) -> TaskState:
         """All tasks' rows stacked: x (M,), ẋ (M,), J (M, nv), J̇q̇ (M,)."""
         r = self.rows
-        return TaskState(x=site.value[r], xd=site.rate[r], jacobian=site.jacobian[r], drift=site.drift[r])
+        return TaskState(
+            x=site.value[r], xd=site.rate[r], jacobian=site.jacobian[r], drift=site.drift[r]
+        )

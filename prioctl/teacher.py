@@ -71,10 +71,10 @@ def _truncated_pinv(a: FloatArray, tol: float) -> FloatArray:
     g = a @ a.T  # (m, m)
     w, v = np.linalg.eigh(g)
     keep = w > tol * tol
-    if keep.all():
-        return a.T @ ((v / w) @ v.T)
-    vk = v[:, keep]
-    return a.T @ ((vk / w[keep]) @ vk.T)
+    if not keep.all():
+        v, w = v[:, keep], w[keep]
+    out: FloatArray = a.T @ ((v / w) @ v.T)
+    return out
 
 
 _FAST_MARGIN = 100.0

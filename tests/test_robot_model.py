@@ -76,7 +76,12 @@ def test_mjcf_follows_the_dh_table(robot: Robot) -> None:
     def dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
         ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
         return np.array(
-            [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]]
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0, sa, ca, d],
+                [0, 0, 0, 1],
+            ]
         )
 
     rng = np.random.default_rng(3)

@@ -104,7 +104,8 @@ class Simulation:
         self.actuator_index = np.array(act)
         self.torque_limit = np.array(lim)  # (nv,) [N m]
         self._contiguous = bool(
-            np.all(np.diff(self.qpos_index) == 1) and np.all(np.diff(self.dof_index) == 1)
+            np.all(np.diff(self.qpos_index) == 1)
+            and np.all(np.diff(self.dof_index) == 1)
             and np.all(np.diff(self.actuator_index) == 1)
         )
         self._q_sl = slice(int(self.qpos_index[0]), int(self.qpos_index[-1]) + 1)
@@ -132,16 +133,22 @@ class Simulation:
     @property
     def q(self) -> FloatArray:
         """Robot joint positions (nq,) [rad] (a copy)."""
-        if self._contiguous:
-            return self.data.qpos[self._q_sl].copy()
-        return self.data.qpos[self.qpos_index].copy()
+        out: FloatArray = (
+            self.data.qpos[self._q_sl].copy()
+            if self._contiguous
+            else self.data.qpos[self.qpos_index].copy()
+        )
+        return out
 
     @property
     def qd(self) -> FloatArray:
         """Robot joint velocities (nv,) [rad/s] (a copy)."""
-        if self._contiguous:
-            return self.data.qvel[self._v_sl].copy()
-        return self.data.qvel[self.dof_index].copy()
+        out: FloatArray = (
+            self.data.qvel[self._v_sl].copy()
+            if self._contiguous
+            else self.data.qvel[self.dof_index].copy()
+        )
+        return out
 
     def reset(
         self,
@@ -176,10 +183,9 @@ class Simulation:
         """True ball position (3,) [m] and velocity (3,) [m/s]."""
         if self._ball_q < 0:
             raise ModelError(f"{self.preset.scene_path}: the scene has no free ball body")
-        return (
-            self.data.qpos[self._ball_q : self._ball_q + 3].copy(),
-            self.data.qvel[self._ball_v : self._ball_v + 3].copy(),
-        )
+        pos: FloatArray = self.data.qpos[self._ball_q : self._ball_q + 3].copy()
+        vel: FloatArray = self.data.qvel[self._ball_v : self._ball_v + 3].copy()
+        return pos, vel
 
     # -- stepping -------------------------------------------------------------------------
     def torque_for(self, q: FloatArray, qd: FloatArray, u: FloatArray) -> tuple[FloatArray, bool]:
@@ -191,7 +197,9 @@ class Simulation:
             tau = np.clip(tau, -lim, lim)
         return tau, clipped
 
-    def step(self, u: FloatArray, q: FloatArray | None = None, qd: FloatArray | None = None) -> StepResult:
+    def step(
+        self, u: FloatArray, q: FloatArray | None = None, qd: FloatArray | None = None
+    ) -> StepResult:
         """Apply command u = q̈ (nv,) [rad/s²] for one control period.
 
         ``q``/``qd`` may be passed when the caller already read them this tick.
