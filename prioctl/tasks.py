@@ -166,6 +166,21 @@ class TaskStack:
         bounds = np.cumsum((0, *self.sizes))
         self.slices = tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(bounds))
         self.dim = int(bounds[-1])
+        from prioctl._kernels import site_task_rows  # numba: only on the control path
+
+        self._kernel = site_task_rows
+
+    def evaluate_kinematics(self, kin: SiteKinematics) -> TaskState:
+        """All tasks' rows stacked, straight from the site kinematics (compiled kernel).
+
+        The same numbers as ``evaluate(SiteQuantities.from_kinematics(kin))``, without the
+        dozen small NumPy calls (this runs every control tick).
+        """
+        m, nv = self.dim, kin.jacobian.shape[1]
+        x, xd, drift = np.empty(m), np.empty(m), np.empty(m)
+        jac = np.empty((m, nv))
+        self._kernel(kin.pose, kin.velocity, kin.jacobian, kin.drift, self.rows, x, xd, jac, drift)
+        return TaskState(x=x, xd=xd, jacobian=jac, drift=drift)
 
     def evaluate(self, site: SiteQuantities) -> TaskState:
         """All tasks' rows stacked: x (M,), ẋ (M,), J (M, nv), J̇q̇ (M,)."""

@@ -26,13 +26,14 @@ acceleration of a higher one.  Exploration: u += S P S⁻¹ ξ.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
 
+from prioctl._kernels import min_norm_solve
 from prioctl.errors import InvalidParameterError, ShapeMismatchError
 
 if TYPE_CHECKING:
@@ -183,29 +184,29 @@ class PrioritizedTeacher:
                 raise InvalidParameterError(
                     "mass", "PrioritizedTeacher.solve", "symmetric positive definite", "M(q)"
                 )
+        if jacobian.shape != (rhs.shape[0], nv) or sum(sizes) != rhs.shape[0]:
+            raise ShapeMismatchError(
+                "stacked tasks (jacobian, rhs, sum(sizes))",
+                f"((M, {nv}), (M,), M)",
+                (jacobian.shape, rhs.shape, sum(sizes)),
+            )
         if jacobian.shape[0] == 0:
-            return u0 if exploration is None else u0 + exploration
+            xi0 = self._xi_to_v(exploration, None, nv)
+            return u0 if xi0 is None else u0 + xi0
         a = self._to_v(jacobian, s_factor)  # (M, nv) = J S
         b = rhs - jacobian @ u0
-        v: FloatArray | None = None
-        p: FloatArray | None = None
         if method == "auto" and a.shape[0] <= nv:
-            v, p_apply = self._fast(a, b)
-            if v is not None:
-                u = u0 + self._from_v(v, s_factor)
-                if exploration is not None:
-                    u = u + self._project(exploration, s_factor, p_apply)
-                return u
+            xi_v = self._xi_to_v(exploration, s_factor, nv)
+            v = np.empty(nv)
+            use_xi = xi_v is not None
+            if min_norm_solve(a, b, xi_v if use_xi else v, use_xi, self._fast_thresh, v):
+                # v already holds P S⁻¹ξ; S maps it back
+                return u0 + self._from_v(v, s_factor)
         v, p = self._recursive(a, b, sizes, nv)
-        u = u0 + self._from_v(v, s_factor)
-        if exploration is not None:
-            proj = p
-
-            def p_apply(x: FloatArray) -> FloatArray:
-                return x if proj is None else proj @ x
-
-            u = u + self._project(exploration, s_factor, p_apply)
-        return u
+        xi_v = self._xi_to_v(exploration, s_factor, nv)
+        if xi_v is not None:
+            v = v + (xi_v if p is None else p @ xi_v)
+        return u0 + self._from_v(v, s_factor)
 
     # -- pieces -----------------------------------------------------------------------------
     def _to_v(self, jac: FloatArray, lower: FloatArray | None) -> FloatArray:
@@ -227,45 +228,21 @@ class PrioritizedTeacher:
         x, _ = _lapack.dtrtrs(lower, v, lower=1, trans=1)
         return np.asarray(x)
 
-    def _project(
-        self,
-        xi: FloatArray,
-        lower: FloatArray | None,
-        p_apply: Callable[[FloatArray], FloatArray],
-    ) -> FloatArray:
-        """S P S⁻¹ ξ: ξ moved into the null space of every task."""
-        if xi.ndim != 1 or (lower is not None and xi.shape[0] != lower.shape[0]):
-            raise ShapeMismatchError("exploration", "(nv,)", xi.shape)
+    def _xi_to_v(
+        self, xi: FloatArray | None, lower: FloatArray | None, nv: int
+    ) -> FloatArray | None:
+        """S⁻¹ ξ, the exploration in the metric's coordinates."""
+        if xi is None:
+            return None
+        if xi.shape != (nv,):
+            raise ShapeMismatchError("exploration", (nv,), xi.shape)
         if lower is None:
-            return p_apply(xi)
+            return xi
         if self.metric == "inverse-inertia":  # S⁻¹ ξ = L⁻¹ ξ
             s_inv, _ = _lapack.dtrtrs(lower, xi, lower=1)
-        else:  # S⁻¹ ξ = Lᵀ ξ
-            s_inv = lower.T @ xi
-        return self._from_v(p_apply(np.asarray(s_inv)), lower)
-
-    def _fast(
-        self, a: FloatArray, b: FloatArray
-    ) -> tuple[FloatArray | None, Callable[[FloatArray], FloatArray]]:
-        """Stacked minimum-norm solve when no task direction is near conflict."""
-        g = a @ a.T
-        c, info = _lapack.dpotrf(g, lower=1, clean=1)
-        if info != 0:
-            return None, _identity
-        dc = c.diagonal()
-        if not (dc * dc > self._fast_thresh * g.diagonal()).all():
-            return None, _identity
-        y, _ = _lapack.dpotrs(c, b, lower=1)
-        v = a.T @ y
-        # one step of iterative refinement: G = A Aᵀ squares A's condition number
-        y, _ = _lapack.dpotrs(c, b - a @ v, lower=1)
-        v = v + a.T @ y
-
-        def p_apply(x: FloatArray) -> FloatArray:
-            z, _ = _lapack.dpotrs(c, a @ x, lower=1)
-            return np.asarray(x - a.T @ z)
-
-        return np.asarray(v), p_apply
+            return np.asarray(s_inv)
+        out: FloatArray = lower.T @ xi  # S⁻¹ ξ = Lᵀ ξ
+        return out
 
     def _recursive(
         self, a: FloatArray, b: FloatArray, sizes: tuple[int, ...], nv: int
@@ -286,10 +263,6 @@ class PrioritizedTeacher:
             v = v + a_pinv @ b_k
             p = (np.eye(nv) if p is None else p) - a_pinv @ a_hat
         return v, p
-
-
-def _identity(x: FloatArray) -> FloatArray:
-    return x
 
 
 class SmoothNoise:
@@ -330,6 +303,10 @@ class SmoothNoise:
         # RMS of a sum of n unit sinusoids is sqrt(n / 2)
         self.amp = sigma / np.sqrt(n_waves / 2.0)
 
-    def __call__(self, t: float) -> FloatArray:
-        """The noise at time t [s], shape (dim,)."""
-        return np.asarray(self.amp * np.sin(self.freq * t + self.phase).sum(axis=0))
+    def __call__(self, t: float | FloatArray) -> FloatArray:
+        """The noise at time t [s]: shape (dim,) for a scalar t, (len(t), dim) for an array
+        (sampling a whole recording at once is much cheaper than tick by tick)."""
+        if np.ndim(t) == 0:
+            return np.asarray(self.amp * np.sin(self.freq * t + self.phase).sum(axis=0))
+        tt = np.asarray(t, dtype=float)[:, None, None]  # (T, 1, 1)
+        return np.asarray(self.amp * np.sin(self.freq * tt + self.phase).sum(axis=1))

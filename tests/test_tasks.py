@@ -74,3 +74,13 @@ def test_empty_or_repeated_components_are_rejected() -> None:
         TaskSpace("t", ())
     with pytest.raises(InvalidParameterError, match="distinct"):
         TaskSpace("t", ("pos_x", "pos_x"))
+
+
+def test_compiled_stack_equals_the_numpy_reference(robot: Robot) -> None:
+    stack = TaskStack([TaskSpace("a", ("normal_y", "pos_z")), ALL])
+    for q, qd in random_states(robot, 20, 6):
+        kin = robot.site_kinematics(q, qd)
+        ref = stack.evaluate(SiteQuantities.from_kinematics(kin))
+        fast = stack.evaluate_kinematics(kin)
+        for a, b in zip(ref, fast, strict=True):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-15)

@@ -144,6 +144,7 @@ def test_smooth_noise_is_seeded_smooth_and_has_the_requested_rms() -> None:
     t = np.arange(0, 200, 0.002)
     xa = np.array([a(s) for s in t[:1000]])
     np.testing.assert_array_equal(xa, np.array([b(s) for s in t[:1000]]))
+    np.testing.assert_allclose(a(t[:1000]), xa, rtol=0, atol=1e-12)  # vectorized = per tick
     assert not np.allclose(xa, np.array([c(s) for s in t[:1000]]))
     # bounded rate of change: at most 2π f_max × amplitude sum
     rate = np.abs(np.diff(xa, axis=0)).max() / 0.002

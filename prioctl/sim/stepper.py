@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prioctl._kernels import clip_in_place
 from prioctl.errors import ModelError, ShapeMismatchError
 
 if TYPE_CHECKING:
@@ -190,11 +191,8 @@ class Simulation:
     # -- stepping -------------------------------------------------------------------------
     def torque_for(self, q: FloatArray, qd: FloatArray, u: FloatArray) -> tuple[FloatArray, bool]:
         """Computed torque for command u at (q, q̇), clipped; and whether it was clipped."""
-        tau = self.robot.inverse_dynamics(q, qd, u)
-        lim = self.torque_limit
-        clipped = bool((np.abs(tau) > lim).any())
-        if clipped:
-            tau = np.clip(tau, -lim, lim)
+        tau = self.robot.inverse_dynamics(q, qd, u).copy()
+        clipped = bool(clip_in_place(tau, self.torque_limit))
         return tau, clipped
 
     def step(
