@@ -38,9 +38,13 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .inspect_file import inspect_file
+    from .record import record
     from .robot import robot
 
     cli.add_command(robot)
+    cli.add_command(record)
+    cli.add_command(inspect_file)
 
 
 _register()

@@ -22,7 +22,7 @@ _JIT: Any = njit(cache=True, nogil=True, fastmath=False)
 
 
 @_JIT
-def site_task_rows(pose, vel, jac, acc, rows, x, xd, jout, drift):  # type: ignore[no-untyped-def]
+def site_task_rows(pose, vel, jac, acc, rows, x, xd, jout, drift):
     """Rows ``rows`` of the site's [p; n] value, rate, Jacobian and drift (in place).
 
     n = R e_z, ṅ = ω × n, J_n = −[n]× J_ω, n̈|_{q̈=0} = α₀ × n + ω × ṅ (see ``tasks.py``).
@@ -63,7 +63,7 @@ def site_task_rows(pose, vel, jac, acc, rows, x, xd, jout, drift):  # type: igno
 
 
 @_JIT
-def _cholesky_lower(g, out):  # type: ignore[no-untyped-def]
+def _cholesky_lower(g, out):
     """In-place lower Cholesky factor of a small SPD matrix; False when not SPD."""
     m = g.shape[0]
     for i in range(m):
@@ -83,7 +83,7 @@ def _cholesky_lower(g, out):  # type: ignore[no-untyped-def]
 
 
 @_JIT
-def _chol_solve(c, b, out):  # type: ignore[no-untyped-def]
+def _chol_solve(c, b, out):
     """Solve (C Cᵀ) y = b for lower-triangular C."""
     m = c.shape[0]
     for i in range(m):
@@ -99,7 +99,7 @@ def _chol_solve(c, b, out):  # type: ignore[no-untyped-def]
 
 
 @_JIT
-def min_norm_solve(a, b, xi, use_xi, thresh, out):  # type: ignore[no-untyped-def]
+def min_norm_solve(a, b, xi, use_xi, thresh, out):
     """v = Aᵀ(AAᵀ)⁻¹b (+ (I − Aᵀ(AAᵀ)⁻¹A) ξ) into ``out``; False when a pivot is too small.
 
     A (m, n) with m ≤ n.  The Cholesky factor of A Aᵀ is taken with rows in priority order,
@@ -158,7 +158,7 @@ def min_norm_solve(a, b, xi, use_xi, thresh, out):  # type: ignore[no-untyped-de
 
 
 @_JIT
-def clip_in_place(tau, limit):  # type: ignore[no-untyped-def]
+def clip_in_place(tau, limit):
     """Clip τ to ±limit in place; True when any entry was outside."""
     clipped = False
     for i in range(tau.shape[0]):
@@ -169,3 +169,83 @@ def clip_in_place(tau, limit):  # type: ignore[no-untyped-def]
             tau[i] = -limit[i]
             clipped = True
     return clipped
+
+
+@_JIT
+def _dmp_rhs(s, x, xd, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, out_acc):
+    """ẍ of the goal-velocity DMP at phase time s (see ``prioctl.dmp``), into out_acc."""
+    z = np.exp(-alpha_z * s)
+    nb = cen.shape[0]
+    n = x.shape[0]
+    lp = np.empty(nb)
+    top = -np.inf
+    for i in range(nb):
+        dz = z - cen[i]
+        lp[i] = negw[i] * dz * dz
+        if lp[i] > top:
+            top = lp[i]
+    if not shift:
+        top = 0.0
+    den = 0.0
+    for i in range(nb):
+        lp[i] = np.exp(lp[i] - top)
+        den += lp[i] * weff[i, n]
+    om = 1.0 - z
+    for d in range(n):
+        num = 0.0
+        for i in range(nb):
+            num += lp[i] * weff[i, d]
+        out_acc[d] = (
+            om * (c1[d] + (s - 1.0) * c2[d]) - om * (kk * x[d] + dd * xd[d]) + num * z / den
+        )
+
+
+@_JIT
+def dmp_rk4_steps(
+    y, k1, s0, tau, h, nsub, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, y_out, k_out
+):
+    """``nsub`` classic RK4 steps of size h of Y' = [ẋ; ẍ(s, x, ẋ)], phase time advancing
+    at ds/dt = τ; y, k1 are (2, n) [x; ẋ] and its derivative at the start.  Returns the end s.
+    The same arithmetic as ``DMPRunner`` with NumPy (tests hold them equal)."""
+    n = y.shape[1]
+    x = y[0].copy()
+    v = y[1].copy()
+    kx1 = k1[0].copy()
+    kv1 = k1[1].copy()
+    xt = np.empty(n)
+    vt = np.empty(n)
+    kv2 = np.empty(n)
+    kv3 = np.empty(n)
+    kv4 = np.empty(n)
+    s = s0
+    for _ in range(nsub):
+        sm = s + 0.5 * tau * h
+        se = s + tau * h
+        for d in range(n):
+            xt[d] = x[d] + 0.5 * h * kx1[d]
+            vt[d] = v[d] + 0.5 * h * kv1[d]
+        kx2 = vt.copy()
+        _dmp_rhs(sm, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv2)
+        for d in range(n):
+            xt[d] = x[d] + 0.5 * h * kx2[d]
+            vt[d] = v[d] + 0.5 * h * kv2[d]
+        kx3 = vt.copy()
+        _dmp_rhs(sm, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv3)
+        for d in range(n):
+            xt[d] = x[d] + h * kx3[d]
+            vt[d] = v[d] + h * kv3[d]
+        kx4 = vt.copy()
+        _dmp_rhs(se, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv4)
+        for d in range(n):
+            x[d] = x[d] + (h / 6.0) * (kx1[d] + 2.0 * (kx2[d] + kx3[d]) + kx4[d])
+            v[d] = v[d] + (h / 6.0) * (kv1[d] + 2.0 * (kv2[d] + kv3[d]) + kv4[d])
+        s = se
+        for d in range(n):
+            kx1[d] = v[d]
+        _dmp_rhs(s, x, v, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv1)
+    for d in range(n):
+        y_out[0, d] = x[d]
+        y_out[1, d] = v[d]
+        k_out[0, d] = kx1[d]
+        k_out[1, d] = kv1[d]
+    return s

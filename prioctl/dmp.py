@@ -432,8 +432,10 @@ class DMPRunner:
         "_c1",
         "_c2",
         "_d",
+        "_dd",
         "_k",
         "_kgrid",
+        "_kk",
         "_mbase",
         "_mdelta",
         "_nsub",
@@ -512,6 +514,7 @@ class DMPRunner:
         self._weff = np.column_stack([w, np.ones(p.n_basis)])  # (n_basis, n_dims + 1)
         self._c1 = kk * self.g + dd * self.gd  # (n_dims,)
         self._c2 = (kk / tau) * self.gd  # (n_dims,)
+        self._kk, self._dd = float(kk), float(dd)
         self._mbase = np.array([[0.0, 1.0], [-kk, -dd]])
         self._mdelta = np.array([[0.0, 0.0], [kk, dd]])
         self._d = p.alpha_z
@@ -536,7 +539,46 @@ class DMPRunner:
         return m, b
 
     def step(self, dt: float) -> None:
-        """Advance by ``dt`` [s] (``substeps`` RK4 steps)."""
+        """Advance by ``dt`` [s] (``substeps`` RK4 steps).
+
+        Runs in the compiled kernel ``prioctl._kernels.dmp_rk4_steps``; :meth:`step_numpy`
+        is the same arithmetic in NumPy, kept as its reference.
+        """
+        if not 0.0 < dt < math.inf:
+            raise InvalidParameterError("dt", "DMPRunner.step", "a finite number > 0", dt)
+        from prioctl._kernels import dmp_rk4_steps
+
+        dmp = self.dmp
+        n = self._y.shape[1]
+        y, k = np.empty((2, n)), np.empty((2, n))
+        self.s = float(
+            dmp_rk4_steps(
+                self._y,
+                self._k,
+                self.s,
+                self.tau,
+                dt / self._nsub,
+                self._nsub,
+                self._d,
+                dmp.neg_widths,
+                dmp.centres,
+                self._weff,
+                self._c1,
+                self._c2,
+                self._kk,
+                self._dd,
+                dmp.needs_shift,
+                y,
+                k,
+            )
+        )
+        y.flags.writeable = False
+        k.flags.writeable = False
+        self._y, self._k = y, k
+        self.t += dt
+
+    def step_numpy(self, dt: float) -> None:
+        """:meth:`step` in plain NumPy (the reference the compiled kernel is tested against)."""
         if not 0.0 < dt < math.inf:
             raise InvalidParameterError("dt", "DMPRunner.step", "a finite number > 0", dt)
         h = dt / self._nsub
@@ -599,13 +641,14 @@ class DMPRunner:
         """
         n = self._y.shape[1]
         xa, va = np.asarray(x, dtype=np.float64), np.asarray(xd, dtype=np.float64)
-        for name, arr in (("x", xa), ("xd", va)):
-            if arr.shape != (n,):
-                raise ShapeMismatchError(f"{name!r} of desired_acceleration", (n,), arr.shape)
-        for name, gain in (("kp", kp), ("kd", kd)):
-            if np.shape(gain) not in ((), (n,)):
-                raise ShapeMismatchError(
-                    f"{name!r} of desired_acceleration", f"() or ({n},)", np.shape(gain)
-                )
+        if xa.shape != (n,) or va.shape != (n,):
+            name, arr = ("x", xa) if xa.shape != (n,) else ("xd", va)
+            raise ShapeMismatchError(f"{name!r} of desired_acceleration", (n,), arr.shape)
+        if not (type(kp) is float and type(kd) is float):  # fast path: scalar gains
+            for name, gain in (("kp", kp), ("kd", kd)):
+                if np.shape(gain) not in ((), (n,)):
+                    raise ShapeMismatchError(
+                        f"{name!r} of desired_acceleration", f"() or ({n},)", np.shape(gain)
+                    )
         out: FloatArray = self._k[1] + kp * (self._y[0] - xa) + kd * (self._y[1] - va)
         return out

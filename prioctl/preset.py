@@ -42,12 +42,29 @@ def shipped_presets() -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
+class VariantRanges:
+    """How ``record`` varies a primitive: uniform ranges, one row per task component.
+
+    Attributes:
+        goal_offset: g − x(q₀) [task units], shape (m, 2) of (low, high).
+        goal_velocity: ġ [task units/s], shape (m, 2).
+        duration: T [s], (low, high).
+    """
+
+    goal_offset: FloatArray
+    goal_velocity: FloatArray
+    duration: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class PrimitiveSpec:
-    """A primitive as declared in a preset: its task space and DMP feedback gains."""
+    """A primitive as declared in a preset: its task space, DMP feedback gains and how
+    ``record`` varies it."""
 
     task: TaskSpace
     kp: float  # [1/s²] PD feedback on the DMP state
     kd: float  # [1/s]
+    variants: VariantRanges
 
     @property
     def name(self) -> str:
@@ -62,6 +79,16 @@ class DMPConstants:
     alpha_z: float
     alpha_g: float
     beta_g: float
+
+
+@dataclass(frozen=True)
+class RecordDefaults:
+    """Defaults of ``record`` declared by the preset's ``[record]`` table."""
+
+    seconds: float  # [s] per primitive
+    noise: float  # [rad/s²] RMS of the null-space exploration
+    noise_band: tuple[float, float]  # [Hz]
+    metric: str  # the teacher's metric
 
 
 @dataclass(frozen=True)
@@ -84,6 +111,9 @@ class Preset:
     primitives: dict[str, PrimitiveSpec]  # in declared order
     ball_body: str
     ball_radius: float  # [m]
+    record: RecordDefaults
+    embedded_mjcf: str | None = None  # robot MJCF text when loaded from a file's copy
+    embedded_scene: str | None = None  # scene MJCF text when loaded from a file's copy
 
     @property
     def primitive_names(self) -> tuple[str, ...]:
@@ -91,7 +121,17 @@ class Preset:
 
     @cached_property
     def mjcf_text(self) -> str:
+        """The robot MJCF text (the embedded copy, else the file)."""
+        if self.embedded_mjcf is not None:
+            return self.embedded_mjcf
         return self.mjcf_path.read_text(encoding="utf-8")
+
+    @cached_property
+    def scene_text(self) -> str:
+        """The scene MJCF text (the embedded copy, else the file)."""
+        if self.embedded_scene is not None:
+            return self.embedded_scene
+        return self.scene_path.read_text(encoding="utf-8")
 
     def robot(self) -> Robot:
         """The Pinocchio robot of this preset (checked against q0's length)."""
@@ -173,20 +213,90 @@ def load_preset(name_or_path: str | os.PathLike[str] = DEFAULT_PRESET) -> Preset
     """
     path = _resolve(name_or_path)
     text = path.read_text(encoding="utf-8")
+    return _parse(_toml(text, str(path)), path, text)
+
+
+def load_preset_text(text: str, *, source: str, mjcf_text: str, scene_text: str) -> Preset:
+    """A preset from its TOML text and the robot/scene texts it names (a file's copies).
+
+    Args:
+        text: the preset TOML.
+        source: where it came from, for messages (e.g. ``demos.h5:/robot/preset``).
+        mjcf_text, scene_text: the robot and scene MJCF the preset's paths refer to.
+    """
+    return _parse(
+        _toml(text, source), Path(source), text, mjcf_text=mjcf_text, scene_text=scene_text
+    )
+
+
+def _toml(text: str, where: str) -> dict[str, Any]:
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise PresetError(f"{path}: not valid TOML: {exc}") from None
-    return _parse(doc, path, text)
+        raise PresetError(f"{where}: not valid TOML: {exc}") from None
 
 
-def _parse(doc: dict[str, Any], path: Path, text: str) -> Preset:
+def _ranges(value: Any, rows: int, where: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (2,):
+        arr = np.tile(arr, (rows, 1))
+    if arr.shape != (rows, 2) or not np.all(np.isfinite(arr)) or np.any(arr[:, 0] > arr[:, 1]):
+        raise PresetError(
+            f"{where}: expected [low, high] or {rows} of them with low <= high, got {value!r}"
+        )
+    return arr
+
+
+def _parse_variants(table: dict[str, Any], dim: int, where: str) -> VariantRanges:
+    w = f"{where}.record"
+    rec = table.get("record", {})
+    if not isinstance(rec, dict):
+        raise PresetError(f"{w}: expected a table")
+    duration = _ranges(rec.get("duration", [0.5, 1.0]), 1, f"{w}.duration")[0]
+    if duration[0] <= 0:
+        raise PresetError(f"{w}.duration: must be > 0, got {rec.get('duration')!r}")
+    return VariantRanges(
+        goal_offset=_ranges(rec.get("goal_offset", [-0.05, 0.05]), dim, f"{w}.goal_offset"),
+        goal_velocity=_ranges(rec.get("goal_velocity", [0.0, 0.0]), dim, f"{w}.goal_velocity"),
+        duration=(float(duration[0]), float(duration[1])),
+    )
+
+
+def _parse_record(doc: dict[str, Any], where: str) -> RecordDefaults:
+    w = f"{where} [record]"
+    rec = doc.get("record", {})
+    if not isinstance(rec, dict):
+        raise PresetError(f"{w}: expected a table")
+    band = _ranges(rec.get("noise_band", [0.2, 2.0]), 1, f"{w}.noise_band")[0]
+    noise = float(rec.get("noise", 0.5))
+    if not (np.isfinite(noise) and noise >= 0) or band[0] <= 0:
+        raise PresetError(f"{w}: noise must be >= 0 and noise_band > 0, got {noise}, {band}")
+    metric = str(rec.get("metric", "identity"))
+    valid = ("identity", "inertia", "inverse-inertia")
+    if metric not in valid:
+        raise UnknownNameError("metric", metric, valid, where=w)
+    return RecordDefaults(
+        seconds=_positive(float(rec.get("seconds", 30.0)), f"{w}.seconds"),
+        noise=noise,
+        noise_band=(float(band[0]), float(band[1])),
+        metric=metric,
+    )
+
+
+def _parse(
+    doc: dict[str, Any],
+    path: Path,
+    text: str,
+    *,
+    mjcf_text: str | None = None,
+    scene_text: str | None = None,
+) -> Preset:
     w = str(path)
     robot = _get(doc, "robot", w, dict)
     mjcf_path = path.parent / _get(robot, "mjcf", f"{w} [robot]", str)
     scene_path = path.parent / _get(robot, "scene", f"{w} [robot]", str)
-    for p, key in ((mjcf_path, "mjcf"), (scene_path, "scene")):
-        if not p.is_file():
+    for p, key, given in ((mjcf_path, "mjcf", mjcf_text), (scene_path, "scene", scene_text)):
+        if given is None and not p.is_file():
             raise PresetError(f"{w} [robot].{key}: file {p} does not exist")
     q0 = np.asarray(_get(robot, "q0", f"{w} [robot]", list), dtype=float)
     if q0.ndim != 1 or not np.all(np.isfinite(q0)):
@@ -234,6 +344,7 @@ def _parse(doc: dict[str, Any], path: Path, text: str) -> Preset:
             task=task,
             kp=float(_get(table, "kp", pw, (int, float))),
             kd=float(_get(table, "kd", pw, (int, float))),
+            variants=_parse_variants(table, task.dim, pw),
         )
     ball = doc.get("ball", {})
     return Preset(
@@ -253,4 +364,7 @@ def _parse(doc: dict[str, Any], path: Path, text: str) -> Preset:
         primitives=prims,
         ball_body=str(ball.get("body", "ball")),
         ball_radius=float(ball.get("radius", 0.02)),
+        record=_parse_record(doc, w),
+        embedded_mjcf=mjcf_text,
+        embedded_scene=scene_text,
     )

@@ -523,3 +523,35 @@ def test_property_amplitude_linearity(seed: int, k: float, duration: float) -> N
     _, xk, vk, _ = d.rollout(y0=y0, g=y0 + k * 0.5, gd=k * 0.6, yd0=k * 0.2, duration=duration)
     np.testing.assert_allclose(xk - y0, k * xr, rtol=0, atol=1e-11)
     np.testing.assert_allclose(vk, k * vr, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("n_basis", "alpha_z", "substeps"), [(20, 3.0, 1), (200, 8.0, 2), (5, 1.0, 3)]
+)
+def test_compiled_step_equals_the_numpy_reference(
+    n_basis: int, alpha_z: float, substeps: int
+) -> None:
+    """The compiled RK4 kernel and DMPRunner.step_numpy do the same arithmetic."""
+    rng = np.random.default_rng(11)
+    t = np.linspace(0.0, 0.8, 401)
+    x = np.column_stack([np.sin(3 * t) + 0.2 * t, np.cos(2 * t)])
+    dmp = DMP.imitate(t, x, n_basis=n_basis, alpha_z=alpha_z)
+    a = dmp.start(
+        x[0] + 0.1,
+        x[-1] - 0.2,
+        rng.normal(size=2),
+        duration=0.6,
+        yd0=rng.normal(size=2),
+        substeps=substeps,
+    )
+    b = dmp.start(x[0] + 0.1, x[-1] - 0.2, a.gd, duration=0.6, yd0=a.xd, substeps=substeps)
+    for k in range(400):
+        a.step(0.002)
+        b.step_numpy(0.002)
+        if k == 100:
+            a.set_goal(x[-1], np.zeros(2), time_to_go=0.3)
+            b.set_goal(x[-1], np.zeros(2), time_to_go=0.3)
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.xd, b.xd, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.xdd, b.xdd, rtol=1e-11, atol=1e-11)
+    assert a.s == pytest.approx(b.s, rel=1e-14)

@@ -76,7 +76,7 @@ class Simulation:
         self._mj = mujoco
         self.preset = preset
         self.robot = robot if robot is not None else preset.robot()
-        scene = scene_text if scene_text is not None else preset.scene_path.read_text("utf-8")
+        scene = scene_text if scene_text is not None else preset.scene_text
         rtext = robot_text if robot_text is not None else self.robot.mjcf_text
         self.model = load_scene_model(
             scene, {preset.mjcf_path.name: rtext}, where=str(preset.scene_path)

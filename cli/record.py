@@ -1,0 +1,115 @@
+"""``prioctl record``: teacher demonstrations into an HDF5 file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from prioctl.preset import DEFAULT_PRESET
+
+
+@click.command("record")
+@click.option(
+    "--preset",
+    "preset_name",
+    default=DEFAULT_PRESET,
+    show_default=True,
+    help="Shipped preset name or path to a preset TOML.",
+)
+@click.option(
+    "--primitive",
+    "primitives",
+    multiple=True,
+    metavar="NAME",
+    help="Primitive to record (repeatable). Default: every primitive of the preset.",
+)
+@click.option(
+    "--seconds",
+    type=float,
+    default=None,
+    help="Simulated seconds per primitive. Default: the preset's (30 s).",
+)
+@click.option(
+    "--rate",
+    type=float,
+    default=None,
+    help="Sample and control rate [Hz]; must divide the physics rate. Default: 500.",
+)
+@click.option(
+    "--noise",
+    type=float,
+    default=None,
+    help="RMS of the smooth null-space exploration [rad/s^2]. Default: the preset's.",
+)
+@click.option(
+    "--metric",
+    type=click.Choice(["identity", "inertia", "inverse-inertia"]),
+    default=None,
+    help="Teacher metric N. Default: the preset's.",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of every random choice (same seed, same bits).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Demonstrations file to write (HDF5).",
+)
+@click.option(
+    "--append", is_flag=True, help="Add the primitives to an existing file of the same robot."
+)
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="With --append: record primitives the file already holds again.",
+)
+@click.option("--force", is_flag=True, help="Replace an existing output file.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def record(
+    preset_name: str,
+    primitives: tuple[str, ...],
+    seconds: float | None,
+    rate: float | None,
+    noise: float | None,
+    metric: str | None,
+    seed: int,
+    output: Path,
+    append: bool,
+    overwrite: bool,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Record teacher demonstrations of each primitive (the paper's Sect. IV-C).
+
+    For each primitive, variants of it run in MuJoCo from varied starts to random goals,
+    goal velocities and durations (the preset's [record] ranges) while the other
+    primitives hold their goals; the analytic prioritized teacher drives the robot with
+    smooth exploration in the null space.  The file embeds the robot, the scene and the
+    preset, so it alone is enough to fit and to evaluate.  Writing is atomic: an
+    interrupted recording leaves any existing file as it was.
+    """
+    from prioctl.record import record as run_record
+
+    path = run_record(
+        output,
+        preset=preset_name,
+        primitives=primitives or None,
+        seconds=seconds,
+        rate=rate,
+        noise=noise,
+        metric=metric,
+        seed=seed,
+        append=append,
+        overwrite=overwrite,
+        force=force,
+        progress=None if not quiet else False,
+    )
+    if not quiet:
+        click.echo(f"wrote {path}")

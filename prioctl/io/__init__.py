@@ -1,0 +1,1 @@
+"""Reading and writing prioctl's HDF5 files (arrays and attributes only, never pickle)."""

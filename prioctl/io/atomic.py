@@ -1,0 +1,95 @@
+"""Crash-safe writes: a file appears under its final name complete, or not at all.
+
+Writers build the file under a temporary name in the same directory, flush and fsync it,
+then ``os.replace`` it onto the final name (atomic on POSIX).  A process killed part-way
+(SIGKILL included) leaves the final name as it was: either absent or the previous file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from prioctl.errors import PrioctlError
+
+
+class OutputPathError(PrioctlError):
+    """The output path cannot be written (a directory, no permission, missing parent)."""
+
+
+def check_writable(path: Path) -> None:
+    """Fail early, before any work, when ``path`` cannot be created or replaced."""
+    if path.is_dir():
+        raise OutputPathError(
+            f"Output {path} is a directory; give a file name such as {path / 'out.h5'}"
+        )
+    parent = path.parent if str(path.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise OutputPathError(f"Cannot write {path}: {parent} is not a folder")
+    if not parent.is_dir():
+        raise OutputPathError(f"Cannot write {path}: folder {parent} does not exist")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputPathError(f"Cannot write {path}: the file is read-only")
+    # os.access is no proof (root, read-only mounts): try creating a file there
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+    except OSError as exc:
+        raise OutputPathError(
+            f"Cannot write {path}: folder {parent} is not writable ({exc.strerror})"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str], *, copy_from: Path | None = None) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success it replaces ``path``.
+
+    Args:
+        path: the final file name.
+        copy_from: start the temporary file as a byte copy of this file (for appending).
+
+    On an exception the temporary file is removed and ``path`` is untouched.
+    """
+    final = Path(path)
+    check_writable(final)
+    fd, tmp_name = tempfile.mkstemp(
+        prefix=f".{final.name}.", suffix=".partial", dir=final.parent or "."
+    )
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        if copy_from is not None:
+            shutil.copyfile(copy_from, tmp)
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        if final.exists():
+            shutil.copymode(final, tmp)
+        else:
+            os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, final)
+        _fsync_dir(final.parent)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder or ".", os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

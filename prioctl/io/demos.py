@@ -1,0 +1,533 @@
+"""Demonstrations files, format ``demos/1`` (layout: ``schemas/demos-1.schema.json``).
+
+One group per primitive under ``/primitives``; the robot MJCF, the scene and the preset
+are embedded under ``/robot``, so a file alone is enough to fit and to evaluate.  Writers
+go through :func:`prioctl.io.atomic.atomic_path`: a file appears complete or not at all,
+and appending copies the old file byte for byte before adding a group.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import PrioctlError, UnknownNameError
+
+if TYPE_CHECKING:
+    import h5py
+    from numpy.typing import NDArray
+
+    from prioctl.preset import Preset
+
+    FloatArray = NDArray[np.float64]
+
+FORMAT = "demos/1"
+
+_UNITS = {"t": "s", "q": "rad", "qd": "rad/s", "u": "rad/s^2", "u0": "rad/s^2", "tau": "N m"}
+
+
+class DemosFileError(PrioctlError):
+    """A demonstrations file that cannot be read, or one that does not fit the request."""
+
+
+@dataclass
+class TaskTrace:
+    """One primitive's task quantities over another primitive's samples."""
+
+    components: tuple[str, ...]
+    x: FloatArray  # (T, m)
+    xd: FloatArray  # (T, m)
+    xdd: FloatArray  # (T, m) desired task acceleration π_j
+    z: FloatArray  # (T,) DMP phase
+
+
+@dataclass
+class Recording:
+    """Everything recorded for one primitive, in memory (what the writer stores).
+
+    Arrays have T rows (samples) and V rows (variants).
+    """
+
+    name: str
+    seconds: float
+    seed: int
+    noise_sigma: float
+    noise_band: tuple[float, float]
+    priority: tuple[str, ...]
+    t: FloatArray  # (T,) [s]
+    q: FloatArray  # (T, nq) [rad]
+    qd: FloatArray  # (T, nq) [rad/s]
+    u: FloatArray  # (T, nq) [rad/s²]
+    u0: FloatArray  # (T, nq) [rad/s²]
+    tau: FloatArray  # (T, nq) [N m]
+    clipped: NDArray[np.bool_]  # (T,)
+    variant: NDArray[np.int64]  # (T,)
+    tasks: dict[str, TaskTrace]
+    variants: dict[str, NDArray[Any]]  # start, stop (V,) int; duration (V,); y0, g, gd, yd0 (V, m)
+
+
+@dataclass(frozen=True)
+class TeacherSettings:
+    """The teacher's settings, shared by every primitive of a file."""
+
+    metric: str
+    rcond: float
+    control_rate: float
+    physics_timestep: float
+    q0: FloatArray
+    kp_null: FloatArray
+    kd_null: FloatArray
+
+
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _h5() -> Any:
+    import h5py
+
+    return h5py
+
+
+def _write_header(f: h5py.File, preset: Preset, teacher: TeacherSettings) -> None:
+    import prioctl
+
+    h5py = _h5()
+    from prioctl.robot import mjcf_sha256
+
+    str_dt = h5py.string_dtype()
+    f.attrs["prioctl_format"] = FORMAT
+    f.attrs["prioctl_version"] = prioctl.__version__
+    f.attrs["created_utc"] = _utc_now()
+    f.attrs["robot_sha256"] = mjcf_sha256(preset.mjcf_text)
+    f.attrs["preset_name"] = preset.name
+    g = f.create_group("robot")
+    g.create_dataset("mjcf", data=preset.mjcf_text, dtype=str_dt)
+    g.create_dataset("scene", data=preset.scene_text, dtype=str_dt)
+    g.create_dataset("preset", data=preset.text, dtype=str_dt)
+    g.attrs["mjcf_name"] = preset.mjcf_path.name
+    g.attrs.create("joint_names", data=list(preset.joints), dtype=str_dt)
+    t = f.create_group("teacher")
+    t.attrs["metric"] = teacher.metric
+    t.attrs["rcond"] = float(teacher.rcond)
+    t.attrs["control_rate"] = float(teacher.control_rate)
+    t.attrs["physics_timestep"] = float(teacher.physics_timestep)
+    t.attrs["q0"] = np.asarray(teacher.q0, dtype=np.float64)
+    t.attrs["kp_null"] = np.asarray(teacher.kp_null, dtype=np.float64)
+    t.attrs["kd_null"] = np.asarray(teacher.kd_null, dtype=np.float64)
+    f.create_group("primitives")
+
+
+def _write_recording(parent: h5py.Group, rec: Recording) -> None:
+    h5py = _h5()
+    str_dt = h5py.string_dtype()
+    g = parent.create_group(rec.name)
+    g.attrs["seconds"] = float(rec.seconds)
+    g.attrs["seed"] = np.int64(rec.seed)
+    g.attrs["noise_sigma"] = float(rec.noise_sigma)
+    g.attrs["noise_band"] = np.asarray(rec.noise_band, dtype=np.float64)
+    g.attrs.create("priority", data=list(rec.priority), dtype=str_dt)
+
+    def put(grp: Any, name: str, data: NDArray[Any], unit: str | None = None) -> None:
+        ds = grp.create_dataset(name, data=data, chunks=True if data.ndim and data.size else None)
+        if unit is not None:
+            ds.attrs["unit"] = unit
+
+    for name in ("t", "q", "qd", "u", "u0", "tau"):
+        put(g, name, np.asarray(getattr(rec, name), dtype=np.float64), _UNITS[name])
+    put(g, "clipped", np.asarray(rec.clipped, dtype=bool))
+    put(g, "variant", np.asarray(rec.variant, dtype=np.int64))
+    tasks = g.create_group("tasks")
+    for name, trace in rec.tasks.items():
+        tg = tasks.create_group(name)
+        tg.attrs.create("components", data=list(trace.components), dtype=str_dt)
+        for key in ("x", "xd", "xdd", "z"):
+            put(tg, key, np.asarray(getattr(trace, key), dtype=np.float64))
+    vg = g.create_group("variants")
+    for key in ("start", "stop"):
+        put(vg, key, np.asarray(rec.variants[key], dtype=np.int64))
+    put(vg, "duration", np.asarray(rec.variants["duration"], dtype=np.float64), "s")
+    for key in ("y0", "g", "gd", "yd0"):
+        put(vg, key, np.asarray(rec.variants[key], dtype=np.float64))
+
+
+def check_append_target(
+    path: Path, preset: Preset, names: tuple[str, ...], overwrite: bool
+) -> None:
+    """Raise unless ``path`` is a demos file of the same robot that can take ``names``."""
+    from prioctl.robot import mjcf_sha256
+
+    with open_demos_file(path) as f:
+        fmt = f.attrs.get("prioctl_format")
+        if fmt != FORMAT:
+            raise DemosFileError(f"Cannot append to {path}: its format is {fmt!r}, not {FORMAT!r}")
+        have = str(f.attrs.get("robot_sha256", ""))
+        want = mjcf_sha256(preset.mjcf_text)
+        if have != want:
+            raise DemosFileError(
+                f"Cannot append to {path}: it was recorded with another robot "
+                f"(robot_sha256 {have[:12]}…, this preset's is {want[:12]}…); "
+                "write a new file or use --force to replace it"
+            )
+        present = sorted(set(f["primitives"].keys()) & set(names)) if "primitives" in f else []
+    if present and not overwrite:
+        raise DemosFileError(
+            f"{path} already holds primitive(s) {', '.join(present)}; "
+            "use --overwrite to record them again"
+        )
+
+
+def write_demos(
+    path: str | os.PathLike[str],
+    recordings: Mapping[str, Recording],
+    *,
+    preset: Preset,
+    teacher: TeacherSettings,
+    append: bool = False,
+) -> Path:
+    """Write (or append) recordings atomically.
+
+    With ``append`` the existing file is copied byte for byte, its groups of the recorded
+    primitives are replaced and the others are left as they were.  Every primitive's
+    ``tasks`` group names every primitive of the file, so appending a primitive the other
+    groups have no trace of is refused by :func:`record` before any work is done.
+    """
+    from prioctl.io.atomic import atomic_path
+
+    h5py = _h5()
+    final = Path(path)
+    with (
+        atomic_path(final, copy_from=final if append else None) as tmp,
+        h5py.File(tmp, "r+" if append else "w") as f,
+    ):
+        if not append:
+            _write_header(f, preset, teacher)
+        prims = f["primitives"]
+        for name, rec in recordings.items():
+            if name in prims:
+                del prims[name]
+            _write_recording(prims, rec)
+    return final
+
+
+# -- reading --------------------------------------------------------------------------------
+
+
+class _Open:
+    """Context manager opening an HDF5 file read-only, with one-line errors."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.file: h5py.File | None = None
+
+    def __enter__(self) -> h5py.File:
+        self.file = _open_h5(self.path)
+        return self.file
+
+    def __exit__(self, *exc: object) -> None:
+        if self.file is not None:
+            self.file.close()
+
+
+def open_demos_file(path: Path) -> _Open:
+    return _Open(path)
+
+
+def _open_h5(path: Path) -> h5py.File:
+    h5py = _h5()
+    if not path.exists():
+        raise DemosFileError(f"{path} does not exist")
+    if path.is_dir():
+        raise DemosFileError(f"{path} is a directory, not an HDF5 file")
+    try:
+        is_h5 = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise DemosFileError(f"Cannot read {path}: {exc}") from None
+    if not is_h5:
+        raise DemosFileError(f"{path} is not an HDF5 file")
+    try:
+        return h5py.File(path, "r")
+    except Exception as exc:  # truncated or corrupted: h5py raises OSError and others
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DemosFileError(f"Cannot open {path} (truncated or corrupted?): {msg}") from None
+
+
+def _read(ds: Any, where: str) -> NDArray[Any]:
+    try:
+        out: NDArray[Any] = ds[()]
+    except Exception as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DemosFileError(f"Cannot read {where}: {msg}") from None
+    return out
+
+
+def _text(ds: Any, where: str) -> str:
+    v = _read(ds, where)
+    if isinstance(v, bytes):
+        return v.decode("utf-8")
+    if isinstance(v, str):
+        return v
+    raise DemosFileError(f"{where}: expected a string, got {type(v).__name__}")
+
+
+class PrimitiveDemos:
+    """The demonstrations of one primitive, read lazily (each array on first access)."""
+
+    def __init__(self, demos: Demos, name: str) -> None:
+        self._demos = demos
+        self.name = name
+        self._where = f"{demos.path}:/primitives/{name}"
+        self._cache: dict[str, NDArray[Any]] = {}
+
+    def _get(self, rel: str) -> NDArray[Any]:
+        if rel not in self._cache:
+            grp = self._demos._group(f"primitives/{self.name}")
+            try:
+                ds = grp[rel]
+            except KeyError:
+                raise DemosFileError(f"{self._where}/{rel} is missing") from None
+            arr = _read(ds, f"{self._where}/{rel}")
+            arr = np.asarray(arr)
+            arr.flags.writeable = False
+            self._cache[rel] = arr
+        return self._cache[rel]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self._demos._group(f"primitives/{self.name}")["t"].shape[0])
+
+    @property
+    def t(self) -> FloatArray:
+        return self._get("t")
+
+    @property
+    def q(self) -> FloatArray:
+        return self._get("q")
+
+    @property
+    def qd(self) -> FloatArray:
+        return self._get("qd")
+
+    @property
+    def u(self) -> FloatArray:
+        return self._get("u")
+
+    @property
+    def u0(self) -> FloatArray:
+        return self._get("u0")
+
+    @property
+    def tau(self) -> FloatArray:
+        return self._get("tau")
+
+    @property
+    def clipped(self) -> NDArray[np.bool_]:
+        return self._get("clipped")
+
+    @property
+    def variant(self) -> NDArray[np.int64]:
+        return self._get("variant")
+
+    @cached_property
+    def traced(self) -> tuple[str, ...]:
+        """Primitives whose task quantities are stored on these samples (the preset's)."""
+        return tuple(self._demos._group(f"primitives/{self.name}/tasks").keys())
+
+    def _task_map(self, key: str) -> Mapping[str, FloatArray]:
+        return _LazyMap(self, key, self.traced)
+
+    @property
+    def x(self) -> Mapping[str, FloatArray]:
+        """Task positions of every primitive j on these samples, (T, m_j)."""
+        return self._task_map("x")
+
+    @property
+    def xd(self) -> Mapping[str, FloatArray]:
+        return self._task_map("xd")
+
+    @property
+    def xdd(self) -> Mapping[str, FloatArray]:
+        """Desired task accelerations π_j of every primitive j on these samples, (T, m_j)."""
+        return self._task_map("xdd")
+
+    @property
+    def z(self) -> Mapping[str, FloatArray]:
+        return self._task_map("z")
+
+    @property
+    def variants(self) -> dict[str, NDArray[Any]]:
+        return {
+            k: self._get(f"variants/{k}")
+            for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0")
+        }
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        grp = self._demos._group(f"primitives/{self.name}")
+        return {k: grp.attrs[k] for k in grp.attrs}
+
+
+@dataclass
+class _LazyMap(Mapping[str, Any]):
+    owner: PrimitiveDemos
+    key: str
+    names: tuple[str, ...]
+    _seen: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self.names:
+            raise UnknownNameError("primitive", name, self.names, where=self.owner._where)
+        return self.owner._get(f"tasks/{name}/{self.key}")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+class Demos:
+    """An open demonstrations file.  Use as a context manager, or call :meth:`close`.
+
+    Attributes:
+        path: the file.
+        primitives: names of the recorded primitives, in the file's order.
+        robot_mjcf, scene_mjcf, preset_text: the embedded texts.
+        robot_sha256: hash of ``robot_mjcf``.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._f = _open_h5(self.path)
+        try:
+            fmt = self._f.attrs.get("prioctl_format")
+            if isinstance(fmt, bytes):
+                fmt = fmt.decode()
+            if fmt != FORMAT:
+                if isinstance(fmt, str) and fmt.startswith("demos/"):
+                    raise DemosFileError(
+                        f"{self.path}: format {fmt!r} is newer than this prioctl,"
+                        f" which reads {FORMAT!r}"
+                    )
+                raise DemosFileError(
+                    f"{self.path}: not a demonstrations file (prioctl_format {fmt!r})"
+                )
+            self.robot_sha256 = str(self._f.attrs.get("robot_sha256", ""))
+            prims = self._group("primitives")
+            self.primitives: tuple[str, ...] = tuple(prims.keys())
+            if not self.primitives:
+                raise DemosFileError(f"{self.path}:/primitives holds no primitive")
+            self.robot_mjcf = _text(self._group("robot")["mjcf"], f"{self.path}:/robot/mjcf")
+            self.scene_mjcf = _text(self._group("robot")["scene"], f"{self.path}:/robot/scene")
+            self.preset_text = _text(self._group("robot")["preset"], f"{self.path}:/robot/preset")
+            self.mjcf_name = str(self._group("robot").attrs.get("mjcf_name", "robot.xml"))
+        except PrioctlError:
+            self._f.close()
+            raise
+        except Exception as exc:
+            self._f.close()
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise DemosFileError(f"Cannot read {self.path}: {msg}") from None
+
+    def _group(self, rel: str) -> Any:
+        try:
+            return self._f[rel]
+        except Exception:
+            raise DemosFileError(f"{self.path}:/{rel} is missing or unreadable") from None
+
+    @cached_property
+    def preset(self) -> Preset:
+        """The embedded preset, with the embedded robot and scene."""
+        from prioctl.preset import load_preset_text
+
+        return load_preset_text(
+            self.preset_text,
+            source=f"{self.path}:/robot/preset",
+            mjcf_text=self.robot_mjcf,
+            scene_text=self.scene_mjcf,
+        )
+
+    @property
+    def teacher(self) -> dict[str, Any]:
+        t = self._group("teacher")
+        return {k: t.attrs[k] for k in t.attrs}
+
+    def __getitem__(self, name: str) -> PrimitiveDemos:
+        if name not in self.primitives:
+            raise UnknownNameError("primitive", name, self.primitives, where=str(self.path))
+        return PrimitiveDemos(self, name)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.primitives
+
+    def teacher_settings(self) -> TeacherSettings:
+        """The teacher's settings as a value (for writing them again)."""
+        t = self.teacher
+        return TeacherSettings(
+            metric=str(t["metric"]),
+            rcond=float(t["rcond"]),
+            control_rate=float(t["control_rate"]),
+            physics_timestep=float(t["physics_timestep"]),
+            q0=np.asarray(t["q0"], dtype=np.float64),
+            kp_null=np.asarray(t["kp_null"], dtype=np.float64),
+            kd_null=np.asarray(t["kd_null"], dtype=np.float64),
+        )
+
+    def recording(self, name: str) -> Recording:
+        """Everything stored for one primitive, read into memory."""
+        p = self[name]
+        a = p.attrs
+        grp = self._group(f"primitives/{name}/tasks")
+        tasks = {
+            j: TaskTrace(
+                components=tuple(str(c) for c in grp[j].attrs["components"]),
+                x=np.array(p.x[j]),
+                xd=np.array(p.xd[j]),
+                xdd=np.array(p.xdd[j]),
+                z=np.array(p.z[j]),
+            )
+            for j in p.traced
+        }
+        return Recording(
+            name=name,
+            seconds=float(a["seconds"]),
+            seed=int(a["seed"]),
+            noise_sigma=float(a["noise_sigma"]),
+            noise_band=(float(a["noise_band"][0]), float(a["noise_band"][1])),
+            priority=tuple(str(x) for x in a["priority"]),
+            t=np.array(p.t),
+            q=np.array(p.q),
+            qd=np.array(p.qd),
+            u=np.array(p.u),
+            u0=np.array(p.u0),
+            tau=np.array(p.tau),
+            clipped=np.array(p.clipped),
+            variant=np.array(p.variant),
+            tasks=tasks,
+            variants={k: np.array(v) for k, v in p.variants.items()},
+        )
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> Demos:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def load_demos(path: str | os.PathLike[str]) -> Demos:
+    """Open a demonstrations file lazily: arrays are read when first accessed.
+
+    Raises:
+        DemosFileError: missing, not HDF5, truncated, another format or a newer version.
+    """
+    return Demos(path)

@@ -1,0 +1,335 @@
+"""``record``: demonstrations of each primitive by the analytic teacher, in MuJoCo.
+
+For each primitive i (DESIGN.md §3 "Teacher", the paper's Sect. IV-C): a sequence of
+variants, each a DMP execution from wherever the robot is to a random goal, goal
+velocity and duration drawn from the preset's ranges around the default posture, while
+the other primitives' DMPs regulate at their goals at q₀ — all on one shared phase z.
+The teacher puts primitive i first, the held ones below it, and the null-space control
+u₀ plus smooth exploration ξ in what is left; the exploration makes the data
+inconsistent (many u for one ẍ), which is what the reward-weighted regression resolves.
+
+Every random choice comes from ``numpy.random.default_rng([seed, k])`` with k the
+primitive's index in the preset, so a primitive's data depend only on the seed and the
+preset, not on which other primitives are recorded in the same call.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
+from prioctl.io.atomic import check_writable
+from prioctl.io.demos import (
+    DemosFileError,
+    Recording,
+    TaskTrace,
+    TeacherSettings,
+    check_append_target,
+    write_demos,
+)
+from prioctl.preset import Preset, load_preset
+
+if TYPE_CHECKING:
+    from prioctl.dmp import DMPRunner
+    from prioctl.robot import Robot
+    from prioctl.sim import Simulation
+
+TEACHER_RCOND = 1e-6
+_FAR_AWAY = np.array([5.0, 5.0, -0.5])  # [m] where the ball waits while recording
+
+
+class OutputExistsError(PrioctlError):
+    """The output file exists and neither appending nor replacing was asked for."""
+
+
+def _check_args(
+    preset: Preset, primitives: Sequence[str] | None, seconds: float, rate: float
+) -> tuple[str, ...]:
+    names = tuple(primitives) if primitives else preset.primitive_names
+    seen: set[str] = set()
+    for n in names:
+        if n not in preset.primitives:
+            raise UnknownNameError(
+                "primitive", n, preset.primitive_names, where=f"preset {preset.name!r}"
+            )
+        if n in seen:
+            raise InvalidParameterError("primitives", "record", "distinct names", list(names))
+        seen.add(n)
+    if not (np.isfinite(seconds) and seconds > 0):
+        raise InvalidParameterError("seconds", "record", "a finite number > 0", seconds)
+    if not (np.isfinite(rate) and rate > 0):
+        raise InvalidParameterError("rate", "record", "a finite number > 0 [Hz]", rate)
+    physics = 1.0 / preset.physics_timestep
+    ratio = physics / rate
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        examples = ", ".join(f"{physics / k:g}" for k in range(1, 6))
+        raise InvalidParameterError(
+            "rate",
+            "record",
+            f"a divisor of the physics rate {physics:g} Hz (e.g. {examples})",
+            rate,
+        )
+    return names
+
+
+def record(
+    output: str | os.PathLike[str],
+    *,
+    preset: str | os.PathLike[str] | Preset = "bouncing",
+    primitives: Sequence[str] | None = None,
+    seconds: float | None = None,
+    rate: float | None = None,
+    noise: float | None = None,
+    metric: str | None = None,
+    seed: int = 0,
+    append: bool = False,
+    overwrite: bool = False,
+    force: bool = False,
+    progress: bool | None = None,
+) -> Path:
+    """Record teacher demonstrations of primitives into a ``demos/1`` HDF5 file.
+
+    Args:
+        output: the file to write.
+        preset: a preset name, path or :class:`Preset`.
+        primitives: which primitives (default: all of the preset's).
+        seconds: simulated time per primitive [s] (default: the preset's, 30 s).
+        rate: sample and control rate [Hz]; must divide the physics rate (default 500).
+        noise: RMS of the null-space exploration [rad/s²] (default: the preset's).
+        metric: the teacher's metric N (default: the preset's).
+        seed: seed of every random choice.
+        append: add the primitives to an existing file of the same robot.
+        overwrite: with ``append``, record primitives the file already holds again.
+        force: replace an existing file.
+        progress: show a progress bar (default: when stderr is a terminal).
+
+    Returns:
+        the path written.
+
+    Raises:
+        PrioctlError: bad arguments or output (checked before anything is simulated).
+    """
+    pre = preset if isinstance(preset, Preset) else load_preset(preset)
+    seconds = pre.record.seconds if seconds is None else float(seconds)
+    rate = pre.control_rate if rate is None else float(rate)
+    noise = pre.record.noise if noise is None else float(noise)
+    metric = pre.record.metric if metric is None else metric
+    if noise < 0 or not np.isfinite(noise):
+        raise InvalidParameterError("noise", "record", "a finite number ≥ 0 [rad/s²]", noise)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidParameterError("seed", "record", "an integer ≥ 0", seed)
+    names = _check_args(pre, primitives, seconds, rate)
+    out = Path(output)
+    check_writable(out)
+    if out.exists():
+        if force:
+            append = False
+        elif append:
+            check_append_target(out, pre, names, overwrite)
+            _check_tasks_compatible(out, pre, names)
+        else:
+            raise OutputExistsError(
+                f"{out} exists; use --append to add primitives to it or --force to replace it"
+            )
+    elif append:
+        append = False  # nothing to append to: write a new file
+    if pre.control_rate != rate:
+        pre = _with_rate(pre, rate)
+    from prioctl.sim import Simulation
+    from prioctl.teacher import METRICS
+
+    if metric not in METRICS:
+        raise UnknownNameError("metric", metric, METRICS)
+    robot = pre.robot()
+    sim = Simulation(pre, robot)
+    show = sys.stderr.isatty() if progress is None else progress
+    recs = {}
+    for name in names:
+        k = pre.primitive_names.index(name)
+        rng = np.random.default_rng([seed, k])
+        recs[name] = record_primitive(
+            sim,
+            robot,
+            pre,
+            name,
+            seconds=seconds,
+            noise=noise,
+            metric=metric,
+            rng=rng,
+            seed=seed,
+            progress=show,
+        )
+    teacher = TeacherSettings(
+        metric=metric,
+        rcond=TEACHER_RCOND,
+        control_rate=rate,
+        physics_timestep=pre.physics_timestep,
+        q0=pre.q0,
+        kp_null=pre.kp_null,
+        kd_null=pre.kd_null,
+    )
+    return write_demos(out, recs, preset=pre, teacher=teacher, append=append)
+
+
+def _check_tasks_compatible(path: Path, preset: Preset, names: tuple[str, ...]) -> None:
+    """Appending is possible only when the file's primitives are the preset's."""
+    from prioctl.io.demos import load_demos
+
+    with load_demos(path) as d:
+        missing = [n for n in preset.primitive_names if n not in d[d.primitives[0]].x]
+        if missing:
+            raise DemosFileError(f"{path} does not trace primitive(s) {missing} of the preset")
+
+
+def _with_rate(preset: Preset, rate: float) -> Preset:
+    import dataclasses
+
+    return dataclasses.replace(preset, control_rate=rate)
+
+
+def record_primitive(
+    sim: Simulation,
+    robot: Robot,
+    preset: Preset,
+    name: str,
+    *,
+    seconds: float,
+    noise: float,
+    metric: str,
+    rng: np.random.Generator,
+    seed: int,
+    progress: bool = False,
+) -> Recording:
+    """Demonstrate one primitive for ``seconds`` of simulated time (see module docstring)."""
+    from prioctl.primitives import Primitive
+    from prioctl.tasks import TaskStack
+    from prioctl.teacher import PrioritizedTeacher, SmoothNoise, nullspace_control
+
+    active = preset.primitive(name)
+    order = (name, *(n for n in preset.primitive_names if n != name))  # priority, highest first
+    prims = [Primitive.from_preset(preset, n) for n in order]
+    stack = TaskStack([p.spec.task for p in prims])
+    teacher = PrioritizedTeacher(metric, rcond=TEACHER_RCOND)  # type: ignore[arg-type]
+    nv = robot.nv
+    dt = sim.control_dt
+    n = max(1, round(seconds / dt))
+    band = preset.record.noise_band
+    grid = np.arange(n, dtype=np.float64) * dt  # [s]
+    xi = SmoothNoise(nv, noise, rng, f_min=band[0], f_max=band[1])(grid)  # (n, nv)
+
+    sim.reset(preset.q0, np.zeros(nv), ball_pos=_FAR_AWAY, ball_vel=np.zeros(3))
+    home = stack.evaluate_kinematics(robot.site_kinematics(preset.q0, np.zeros(nv))).x
+    m_total = stack.dim
+    # sample buffers
+    T = {k: np.empty((n, nv)) for k in ("q", "qd", "u", "u0", "tau")}
+    clipped = np.zeros(n, dtype=bool)
+    variant = np.zeros(n, dtype=np.int64)
+    X = np.empty((n, m_total))
+    XD = np.empty((n, m_total))
+    XDD = np.empty((n, m_total))
+    Z = np.empty(n)
+    vs: dict[str, list[Any]] = {
+        k: [] for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0")
+    }
+    ranges = active.variants
+    sl_a = stack.slices[0]
+    kps = [p.spec.kp for p in prims]
+    kds = [p.spec.kd for p in prims]
+    runners: list[DMPRunner] = []
+    k = 0
+    v_index = 0
+    bar = _progress_bar(n, f"record {name}", progress)
+    while k < n:
+        st = stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
+        duration = float(rng.uniform(*ranges.duration))
+        goal = home[sl_a] + rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
+        gd = rng.uniform(ranges.goal_velocity[:, 0], ranges.goal_velocity[:, 1])
+        runners = []
+        for p, sl in zip(prims, stack.slices, strict=True):
+            x0, xd0 = st.x[sl], st.xd[sl]
+            if p.name == name:
+                runners.append(p.start(x0, goal, gd, duration=duration, xd0=xd0))
+            else:
+                runners.append(p.start(x0, home[sl], duration=duration, xd0=xd0))
+        steps = max(1, round(duration / dt))
+        stop = min(n, k + steps)
+        vs["start"].append(np.int64(k))
+        vs["stop"].append(np.int64(stop))
+        vs["duration"].append(np.float64(duration))
+        vs["y0"].append(st.x[sl_a].copy())
+        vs["g"].append(goal)
+        vs["gd"].append(gd)
+        vs["yd0"].append(st.xd[sl_a].copy())
+        for j in range(k, stop):
+            q, qd = sim.q, sim.qd
+            st = stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+            xdd = np.empty(m_total)
+            for r, sl, kp, kd in zip(runners, stack.slices, kps, kds, strict=True):
+                xdd[sl] = r.desired_acceleration(st.x[sl], st.xd[sl], kp, kd)
+            u0 = nullspace_control(q, qd, preset.q0, preset.kp_null, preset.kd_null)
+            mass = robot.mass_matrix(q) if teacher.needs_mass else None
+            u = teacher.solve_stacked(
+                st.jacobian, xdd - st.drift, stack.sizes, u0, mass=mass, exploration=xi[j]
+            )
+            res = sim.step(u, q, qd)
+            T["q"][j] = q
+            T["qd"][j] = qd
+            T["u"][j] = u
+            T["u0"][j] = u0
+            T["tau"][j] = res.torque
+            clipped[j] = res.clipped
+            variant[j] = v_index
+            X[j] = st.x
+            XD[j] = st.xd
+            XDD[j] = xdd
+            Z[j] = runners[0].z
+            for r in runners:
+                r.step(dt)
+        if bar is not None:
+            bar.update(stop - k)
+        k = stop
+        v_index += 1
+    if bar is not None:
+        bar.close()
+    tasks = {}
+    for p, sl in zip(prims, stack.slices, strict=True):
+        tasks[p.name] = TaskTrace(
+            components=p.spec.task.components,
+            x=X[:, sl].copy(),
+            xd=XD[:, sl].copy(),
+            xdd=XDD[:, sl].copy(),
+            z=Z.copy(),
+        )
+    tasks = {n_: tasks[n_] for n_ in preset.primitive_names}  # file order = preset order
+    return Recording(
+        name=name,
+        seconds=n * dt,
+        seed=seed,
+        noise_sigma=noise,
+        noise_band=band,
+        priority=order,
+        t=grid,
+        q=T["q"],
+        qd=T["qd"],
+        u=T["u"],
+        u0=T["u0"],
+        tau=T["tau"],
+        clipped=clipped,
+        variant=variant,
+        tasks=tasks,
+        variants={key: np.array(val) for key, val in vs.items()},
+    )
+
+
+def _progress_bar(total: int, desc: str, show: bool):  # type: ignore[no-untyped-def]
+    if not show:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="sample", leave=True, file=sys.stderr)
