@@ -95,7 +95,7 @@ def record(
     preset, so it alone is enough to fit and to evaluate.  Writing is atomic: an
     interrupted recording leaves any existing file as it was.
     """
-    from prioctl.record import record as run_record
+    from prioctl.recorder import record as run_record
 
     path = run_record(
         output,

@@ -8,6 +8,7 @@ that use them (``prioctl.robot``, ``prioctl.sim``), when they are used.
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 from prioctl.errors import (
     InvalidParameterError,
@@ -19,12 +20,37 @@ from prioctl.errors import (
 )
 from prioctl.preset import Preset, load_preset
 
+_LAZY = {
+    # name: (module, attribute): imported on first use, so `import prioctl` stays light
+    "record": ("prioctl.recorder", "record"),
+    "load_demos": ("prioctl.io.demos", "load_demos"),
+    "Demos": ("prioctl.io.demos", "Demos"),
+    "validate_file": ("prioctl.io.layout", "validate_file"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        module, attr = _LAZY[name]
+        value = getattr(importlib.import_module(module), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'prioctl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_LAZY])
+
+
 try:
     __version__ = version("prioctl")
 except PackageNotFoundError:  # running from a source tree without installing
     __version__ = "0+unknown"
 
 __all__ = [
+    "Demos",
     "InvalidParameterError",
     "ModelError",
     "Preset",
@@ -33,5 +59,8 @@ __all__ = [
     "ShapeMismatchError",
     "UnknownNameError",
     "__version__",
+    "load_demos",
     "load_preset",
+    "record",
+    "validate_file",
 ]

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from prioctl.errors import PrioctlError
 from prioctl.io.demos import DemosFileError, load_demos
-from prioctl.record import record
+from prioctl.recorder import record
 
 
 @pytest.fixture(scope="module")

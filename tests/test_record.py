@@ -18,7 +18,7 @@ from click.testing import CliRunner
 from prioctl.errors import PrioctlError
 from prioctl.io.demos import load_demos, write_demos
 from prioctl.preset import Preset, data_dir, load_preset
-from prioctl.record import record
+from prioctl.recorder import record
 from prioctl.tasks import SiteQuantities, TaskStack
 from prioctl_cli.main import cli
 
@@ -213,7 +213,7 @@ def test_validate_passes_on_every_file_the_recorder_writes(tmp_path: Path) -> No
 def test_sigkill_part_way_leaves_the_previous_file_or_nothing(tmp_path: Path) -> None:
     out = tmp_path / "kill.h5"
     code = (
-        "import sys; from prioctl.record import record; "
+        "import sys; from prioctl.recorder import record; "
         "print('started', flush=True); "
         f"record({str(out)!r}, seconds=60, force=True, progress=False)"
     )
