@@ -38,12 +38,16 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .files import validate
+    from .fit import fit
     from .inspect_file import inspect_file
     from .record import record
     from .robot import robot
 
     cli.add_command(robot)
     cli.add_command(record)
+    cli.add_command(fit)
+    cli.add_command(validate)
     cli.add_command(inspect_file)
 
 

@@ -26,6 +26,9 @@ _LAZY = {
     "load_demos": ("prioctl.io.demos", "load_demos"),
     "Demos": ("prioctl.io.demos", "Demos"),
     "validate_file": ("prioctl.io.layout", "validate_file"),
+    "fit_law": ("prioctl.laws.fit", "fit_law"),
+    "load_law": ("prioctl.io.laws", "load_law"),
+    "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
 }
 
 
@@ -56,10 +59,13 @@ __all__ = [
     "Preset",
     "PresetError",
     "PrioctlError",
+    "PrioritizedLaw",
     "ShapeMismatchError",
     "UnknownNameError",
     "__version__",
+    "fit_law",
     "load_demos",
+    "load_law",
     "load_preset",
     "record",
     "validate_file",

@@ -60,3 +60,58 @@ def summarize_demos(path: str | os.PathLike[str]) -> list[str]:
                 out.append(f"  {task:<9} x {_rng(pd.x[task])}  ({comps})")
         out.append(f"total       {total} samples in {len(d.primitives)} primitive(s)")
     return out
+
+
+def summarize_law(path: str | os.PathLike[str]) -> list[str]:
+    """Lines describing a law file: order, model, hyperparameters, levels."""
+    from prioctl.io.laws import load_law
+
+    p = Path(path)
+    law = load_law(p)
+    m = law.meta
+    out = [
+        f"{p}: prioctl control law (law/1), fitted on demonstrations "
+        f"{str(m['demos_sha256'])[:12]}… (recorded {m['created_utc']})",
+        f"robot       {m['mjcf_name']}  sha256 {law.robot_sha256[:16]}…"
+        f"  preset {m['preset_name']!r}",
+        f"law         {'single model' if m['single'] else 'order ' + ' ⪰ '.join(law.order)}; "
+        f"model {m['model']}{' (' + str(m['kernel']) + ')' if m['model'] == 'kernel' else ''}, "
+        f"regularizer {m['regularizer']}, metric {m['metric']}",
+        f"            lam {float(m['lam']):g} ({m['lam_rule']}), alpha {float(m['alpha']):g} "
+        f"({m['alpha_mode']})",
+        f"nullspace   q0 {np.array2string(law.q0, precision=3, separator=', ')}  "
+        f"kp {np.unique(law.kp)} kd {np.unique(law.kd)}",
+    ]
+    for k, lev in enumerate(law.levels):
+        if lev.theta is not None:
+            what = f"theta {lev.theta.shape}"
+        else:
+            n_sup = 0 if lev.dual_coef is None else len(lev.dual_coef)
+            what = f"kernel {lev.kernel} (bandwidth {lev.bandwidth:.3g}), {n_sup} support points"
+        info = ", ".join(
+            f"{key} {val:.4g}" if isinstance(val, float) else f"{key} {val}"
+            for key, val in lev.info.items()
+        )
+        out.append(f"level {k}     {lev.name}: inputs {', '.join(lev.inputs)}; {what}; {info}")
+    return out
+
+
+def summarize(path: str | os.PathLike[str]) -> list[str]:
+    """Summary of any prioctl file, by its ``prioctl_format``."""
+    import h5py
+
+    from prioctl.io.demos import DemosFileError
+
+    p = Path(path)
+    if not p.exists():
+        raise DemosFileError(f"{p} does not exist")
+    if p.is_dir() or not h5py.is_hdf5(p):
+        raise DemosFileError(f"{p} is not an HDF5 file")
+    try:
+        with h5py.File(p, "r") as f:
+            fmt = f.attrs.get("prioctl_format", "")
+    except Exception as exc:
+        raise DemosFileError(f"Cannot open {p} (truncated or corrupted?): {exc}") from None
+    if str(fmt).startswith("law/"):
+        return summarize_law(p)
+    return summarize_demos(p)

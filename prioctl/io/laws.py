@@ -1,0 +1,230 @@
+"""Law files, format ``law/1`` (layout: ``schemas/law-1.schema.json``).
+
+Everything needed to reproduce the commands is stored as arrays and attributes: the
+order, each level's θ or dual coefficients with its support features, kernel and scaler,
+the null-space gains and q₀, the hyperparameters and how they were chosen, and the
+embedded robot, scene and preset with their hashes.  Reading needs numpy and h5py only.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import PrioctlError
+
+if TYPE_CHECKING:
+    from prioctl.laws.law import PrioritizedLaw
+
+FORMAT = "law/1"
+
+
+class LawFileError(PrioctlError):
+    """A law file that cannot be read."""
+
+
+def _attr_value(v: Any) -> Any:
+    if isinstance(v, bool | np.bool_):
+        return np.bool_(v)
+    if isinstance(v, int | np.integer):
+        return np.int64(v)
+    if isinstance(v, float | np.floating):
+        return np.float64(v)
+    return v
+
+
+def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
+    """Write ``law`` atomically to ``path``."""
+    import h5py
+
+    import prioctl
+    from prioctl.io.atomic import atomic_path
+
+    str_dt = h5py.string_dtype()
+    meta = law.meta
+    final = Path(path)
+    with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+        f.attrs["prioctl_format"] = FORMAT
+        f.attrs["prioctl_version"] = prioctl.__version__
+        f.attrs["created_utc"] = str(meta.get("created_utc", ""))
+        f.attrs["robot_sha256"] = law.robot_sha256
+        f.attrs["demos_sha256"] = str(meta.get("demos_sha256", ""))
+        f.attrs["preset_name"] = str(meta.get("preset_name", ""))
+        r = f.create_group("robot")
+        for key in ("mjcf", "scene", "preset"):
+            r.create_dataset(key, data=str(meta.get(f"robot_{key}", "")), dtype=str_dt)
+        r.attrs["mjcf_name"] = str(meta.get("mjcf_name", "robot.xml"))
+        g = f.create_group("law")
+        g.attrs.create("order", data=list(law.order), dtype=str_dt)
+        g.attrs.create("primitives", data=list(law.primitives), dtype=str_dt)
+        g.attrs["primitive_dims"] = np.asarray(list(law.primitives.values()), dtype=np.int64)
+        for key in ("model", "kernel", "regularizer", "metric", "alpha_mode", "lam_rule"):
+            g.attrs[key] = str(meta.get(key, ""))
+        g.attrs["single"] = np.bool_(meta.get("single", False))
+        g.attrs["lam"] = np.float64(meta.get("lam", np.nan))
+        g.attrs["alpha"] = np.float64(meta.get("alpha", np.nan))
+        g.attrs["feature_layout"] = "[xdd of the level's inputs..., qd, q, 1], standardized"
+        n = f.create_group("nullspace")
+        n.attrs["q0"] = law.q0
+        n.attrs["kp"] = law.kp
+        n.attrs["kd"] = law.kd
+        lv = f.create_group("levels", track_order=True)
+        for k, level in enumerate(law.levels):
+            lg = lv.create_group(f"{k}_{level.name}")
+            lg.attrs["name"] = level.name
+            lg.attrs["priority"] = np.int64(k)
+            lg.attrs.create("inputs", data=list(level.inputs), dtype=str_dt)
+            lg.attrs["input_dims"] = np.asarray(level.input_dims, dtype=np.int64)
+            lg.attrs["kernel"] = level.kernel if level.is_kernel else "none"
+            lg.attrs["bandwidth"] = np.float64(level.bandwidth)
+            for key, val in level.info.items():
+                lg.attrs[f"info_{key}"] = _attr_value(val)
+            lg.create_dataset("scaler_mean", data=level.mean)
+            lg.create_dataset("scaler_scale", data=level.scale)
+            if level.theta is not None:
+                lg.create_dataset("theta", data=level.theta)
+            else:
+                lg.create_dataset("support", data=level.support)
+                lg.create_dataset("dual_coef", data=level.dual_coef)
+        sel = meta.get("selection")
+        if sel:
+            s = f.create_group("selection")
+            for key, val in sel.items():
+                if isinstance(val, str):
+                    s.attrs[key] = val
+                else:
+                    s.create_dataset(key, data=np.asarray(val, dtype=np.float64))
+    return final
+
+
+def load_law(
+    path: str | os.PathLike[str],
+    *,
+    robot_sha256: str | None = None,
+    allow_robot_mismatch: bool = False,
+    validate: bool = True,
+    kernel_dtype: Any = np.float32,
+) -> PrioritizedLaw:
+    """Load a law file.
+
+    Args:
+        path: the ``law/1`` file.
+        robot_sha256: when given, the law must have been fitted for this robot.
+        allow_robot_mismatch: accept a law of another robot anyway.
+        validate: check the file against its layout first.
+        kernel_dtype: precision of the RBF part of ``control()`` (float32: fast, relative
+            error ~1e-6; ``control_batch`` is always float64).
+
+    Raises:
+        LawFileError: a file that is missing, not HDF5, of another format or a newer version,
+            or that fails validation.
+        RobotMismatchError: ``robot_sha256`` differs and no override.
+    """
+    import h5py
+
+    from prioctl.laws.law import Level, PrioritizedLaw
+
+    p = Path(path)
+    f = _open(p)
+    with f:
+        fmt = f.attrs.get("prioctl_format")
+        if fmt != FORMAT:
+            if isinstance(fmt, str) and fmt.startswith("law/"):
+                raise LawFileError(
+                    f"{p}: format {fmt!r} is newer than this prioctl, which reads {FORMAT!r}"
+                )
+            raise LawFileError(f"{p}: not a law file (prioctl_format {fmt!r})")
+        if validate:
+            from prioctl.io.layout import InvalidFileError, load_layout, require_valid
+
+            try:
+                require_valid(f, load_layout(FORMAT), where=str(p))
+            except InvalidFileError as exc:
+                raise LawFileError(str(exc)) from None
+        try:
+            g = f["law"]
+            order = [str(x) for x in g.attrs["order"]]
+            names = [str(x) for x in g.attrs["primitives"]]
+            dims = [int(x) for x in g.attrs["primitive_dims"]]
+            ranked = []
+            for key in f["levels"]:
+                lg = f["levels"][key]
+                kernel = str(lg.attrs["kernel"])
+                info = {k[5:]: _plain(v) for k, v in lg.attrs.items() if k.startswith("info_")}
+                ranked.append(
+                    (
+                        int(lg.attrs["priority"]),
+                        Level(
+                            name=str(lg.attrs["name"]),
+                            inputs=tuple(str(x) for x in lg.attrs["inputs"]),
+                            input_dims=tuple(int(x) for x in lg.attrs["input_dims"]),
+                            mean=lg["scaler_mean"][()],
+                            scale=lg["scaler_scale"][()],
+                            theta=lg["theta"][()] if "theta" in lg else None,
+                            support=lg["support"][()] if "support" in lg else None,
+                            dual_coef=lg["dual_coef"][()] if "dual_coef" in lg else None,
+                            kernel=kernel if kernel != "none" else "linear",
+                            bandwidth=float(lg.attrs["bandwidth"]),
+                            info=info,
+                        ),
+                    )
+                )
+            levels = [lv for _, lv in sorted(ranked, key=lambda pair: pair[0])]
+            nul = f["nullspace"]
+            meta: dict[str, Any] = {k: _plain(v) for k, v in g.attrs.items()}
+            for key in ("created_utc", "demos_sha256", "preset_name"):
+                meta[key] = _plain(f.attrs.get(key, ""))
+            for key in ("mjcf", "scene", "preset"):
+                val = f["robot"][key][()]
+                meta[f"robot_{key}"] = val.decode() if isinstance(val, bytes) else str(val)
+            meta["mjcf_name"] = _plain(f["robot"].attrs.get("mjcf_name", "robot.xml"))
+            if "selection" in f:
+                s = f["selection"]
+                meta["selection"] = {k: s[k][()] for k in s} | {
+                    k: _plain(v) for k, v in s.attrs.items()
+                }
+            law = PrioritizedLaw(
+                order=order,
+                primitives=dict(zip(names, dims, strict=True)),
+                levels=levels,
+                q0=nul.attrs["q0"],
+                kp=nul.attrs["kp"],
+                kd=nul.attrs["kd"],
+                robot_sha256=str(f.attrs["robot_sha256"]),
+                meta=meta,
+                kernel_dtype=kernel_dtype,
+            )
+        except PrioctlError:
+            raise
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise LawFileError(f"Cannot read law {p}: {msg}") from None
+    if robot_sha256 is not None:
+        law.check_robot(robot_sha256, allow_mismatch=allow_robot_mismatch)
+    del h5py
+    return law
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode("utf-8")
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _open(p: Path) -> Any:
+    import h5py
+
+    if not p.exists():
+        raise LawFileError(f"{p} does not exist")
+    if p.is_dir() or not h5py.is_hdf5(p):
+        raise LawFileError(f"{p} is not an HDF5 file")
+    try:
+        return h5py.File(p, "r")
+    except Exception as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise LawFileError(f"Cannot open {p} (truncated or corrupted?): {msg}") from None

@@ -1,0 +1,338 @@
+"""A fitted prioritized control law, executable with NumPy alone.
+
+Execution (the paper's Sect. III-B): u = u₀ + Σ_n Δu_n with the null-space control
+u₀ = −K_D q̇ − K_P (q − q₀) and each level's offset Δu_n = φ_n(s)ᵀθ_n (linear) or
+k_n(s)ᵀ α_n (kernel, the Woodbury dual), φ_n = [ẍ_n, q̇, q, 1] standardized with the
+level's stored scaler.  This module imports numpy only: other code loads a law file and
+runs it in its own controller without MuJoCo, Pinocchio, scikit-learn or numba.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import PrioctlError, ShapeMismatchError, UnknownNameError
+
+if TYPE_CHECKING:
+    import os
+    from pathlib import Path
+
+    from numpy.typing import NDArray
+
+    FloatArray = NDArray[np.float64]
+
+KERNELS = ("linear", "rbf", "linear+rbf")
+
+
+class RobotMismatchError(PrioctlError):
+    """A law used with another robot than the one its demonstrations were recorded on."""
+
+
+@dataclass(frozen=True)
+class Level:
+    """One level of a prioritized law (one primitive, or all of them for the single model).
+
+    Attributes:
+        name: the level's primitive (``"single"`` for the single model).
+        inputs: primitives whose desired accelerations enter φ, in order.
+        input_dims: their task dimensions.
+        mean, scale: the feature scaler, φ_std = (φ − mean) / scale, shape (d,).
+        theta: linear parameters (d, nv), for standardized features; or None.
+        support: kernel support features (standardized) (n, d); or None.
+        dual_coef: kernel dual coefficients (n, nv); or None.
+        kernel: ``"linear"``, ``"rbf"`` or ``"linear+rbf"`` (kernel levels).
+        bandwidth: RBF bandwidth in standardized units.
+        info: fitting diagnostics kept in the file (α used, λ, samples, ...).
+    """
+
+    name: str
+    inputs: tuple[str, ...]
+    input_dims: tuple[int, ...]
+    mean: FloatArray
+    scale: FloatArray
+    theta: FloatArray | None = None
+    support: FloatArray | None = None
+    dual_coef: FloatArray | None = None
+    kernel: str = "linear"
+    bandwidth: float = 1.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def is_kernel(self) -> bool:
+        return self.dual_coef is not None
+
+    @property
+    def n_features(self) -> int:
+        return int(self.mean.shape[0])
+
+    def features(self, xdd: Sequence[FloatArray], qd: FloatArray, q: FloatArray) -> FloatArray:
+        """Raw φ = [ẍ_inputs..., q̇, q, 1] for a batch: (T, d)."""
+        T = q.shape[0]
+        return np.concatenate([*xdd, qd, q, np.ones((T, 1))], axis=1)
+
+    def offset_batch(self, phi_raw: FloatArray) -> FloatArray:
+        """Δu for raw features (T, d) → (T, nv)."""
+        z = (phi_raw - self.mean) / self.scale
+        if self.theta is not None:
+            out: FloatArray = z @ self.theta
+            return out
+        assert self.support is not None and self.dual_coef is not None
+        return kernel_matrix(self.kernel, self.bandwidth, z, self.support) @ self.dual_coef
+
+
+def kernel_matrix(name: str, bandwidth: float, x: FloatArray, y: FloatArray) -> FloatArray:
+    """k(x_i, y_j) for rows of x (T, d) and y (n, d): linear x·y, rbf exp(−‖x−y‖²/2b²)."""
+    dot: FloatArray = x @ y.T
+    if name == "linear":
+        return dot
+    d2 = np.einsum("ij,ij->i", x, x)[:, None] + np.einsum("ij,ij->i", y, y)[None, :] - 2.0 * dot
+    np.maximum(d2, 0.0, out=d2)
+    k: FloatArray = np.exp(d2 * (-0.5 / bandwidth**2))
+    if name == "rbf":
+        return k
+    if name == "linear+rbf":
+        return k + dot
+    raise UnknownNameError("kernel", name, KERNELS)
+
+
+@dataclass(frozen=True)
+class _KernelPlan:
+    """A kernel level rearranged for one-state evaluation (``control``).
+
+    With z the standardized features, s_i the support points and α_i the dual coefficients:
+    the linear part Σ_i (s_i·z) α_i = zᵀ(Sᵀα) is one small (d, nv) product, exact; the RBF
+    part Σ_i exp(e_i) α_i with e_i = −‖s_i‖²/2b² + s_i·z/b² − ‖z‖²/2b² ≤ 0 is one
+    matrix-vector product, two shifts and one exp over the n support points, computed in
+    ``kernel_dtype`` (float32 by default: about 3× faster than float64 for 15 000 points,
+    relative error ~1e-6).  ``control_batch`` always computes in float64.
+    """
+
+    level: Level
+    index: NDArray[np.intp]
+    linear: FloatArray | None  # (d, nv) Sᵀα
+    scaled_support: NDArray[Any] | None  # (n, d) S / b²
+    shift: NDArray[Any] | None  # (n,) −‖s_i‖² / 2b²
+    dual_t: NDArray[Any] | None  # (nv, n) αᵀ
+    half_inv_b2: float
+
+    @classmethod
+    def build(cls, lev: Level, index: NDArray[np.intp], dtype: np.dtype[Any]) -> _KernelPlan:
+        assert lev.support is not None and lev.dual_coef is not None
+        s, a = lev.support, lev.dual_coef
+        lin = s.T @ a if lev.kernel in ("linear", "linear+rbf") else None
+        rbf = lev.kernel in ("rbf", "linear+rbf")
+        inv_b2 = 1.0 / lev.bandwidth**2
+        return cls(
+            level=lev,
+            index=index,
+            linear=lin,
+            scaled_support=np.ascontiguousarray(s * inv_b2, dtype=dtype) if rbf else None,
+            shift=(-0.5 * inv_b2 * np.einsum("ij,ij->i", s, s)).astype(dtype) if rbf else None,
+            dual_t=np.ascontiguousarray(a.T, dtype=dtype) if rbf else None,
+            half_inv_b2=0.5 * inv_b2,
+        )
+
+    def offset(self, v: FloatArray) -> FloatArray:
+        """Δu of this level for one stacked input v."""
+        lev = self.level
+        z = (v[self.index] - lev.mean) / lev.scale
+        out: FloatArray = z @ self.linear if self.linear is not None else np.zeros(self._nv())
+        if self.scaled_support is not None:
+            assert self.shift is not None and self.dual_t is not None
+            zt = z.astype(self.scaled_support.dtype)
+            e = self.scaled_support @ zt
+            e += self.shift
+            e -= self.half_inv_b2 * float(z @ z)
+            np.exp(e, out=e)
+            out = out + self.dual_t @ e
+        return out
+
+    def _nv(self) -> int:
+        assert self.level.dual_coef is not None
+        return int(self.level.dual_coef.shape[1])
+
+
+class PrioritizedLaw:
+    """A prioritized control law u = u₀ + Σ_n Δu_n over motor primitives.
+
+    Build one with :func:`prioctl.fit_law` or load one with :func:`prioctl.load_law`.
+
+    Attributes:
+        order: primitives, highest priority first (``hit,move,orient`` = hit ⪰ move ⪰ orient).
+        primitives: every primitive whose ẍ the law reads, with its task dimension.
+        levels: the levels, highest priority first.
+        q0, kp, kd: the null-space control's posture [rad] and gains.
+        robot_sha256: hash of the robot MJCF the demonstrations were recorded on.
+        meta: everything else stored with the law (hyperparameters, provenance).
+    """
+
+    def __init__(
+        self,
+        *,
+        order: Sequence[str],
+        primitives: Mapping[str, int],
+        levels: Sequence[Level],
+        q0: FloatArray,
+        kp: FloatArray,
+        kd: FloatArray,
+        robot_sha256: str,
+        meta: Mapping[str, Any] | None = None,
+        kernel_dtype: Any = np.float32,
+    ) -> None:
+        self.order = tuple(order)
+        self.primitives = dict(primitives)
+        self.levels = tuple(levels)
+        self.q0 = np.asarray(q0, dtype=np.float64)
+        self.kp = np.asarray(kp, dtype=np.float64)
+        self.kd = np.asarray(kd, dtype=np.float64)
+        self.nv = int(self.q0.shape[0])
+        self.robot_sha256 = robot_sha256
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._names = tuple(self.primitives)
+        self._dims = tuple(self.primitives[n] for n in self._names)
+        self._offsets = dict(
+            zip(self._names, np.cumsum((0, *self._dims))[:-1].tolist(), strict=True)
+        )
+        self._m = int(sum(self._dims))
+        self.kernel_dtype = np.dtype(kernel_dtype)
+        self._compile()
+
+    # -- fast evaluation --------------------------------------------------------------------
+    def _compile(self) -> None:
+        """Fold scalers, linear levels and u₀ into one matrix Θ over v = [ẍ_all, q̇, q, 1].
+
+        For a linear level, Δu = ((φ − μ)/σ) θ = φ (θ/σ) − (μ/σ) θ, and φ is a selection of v;
+        u₀ = −K_D q̇ − K_P q + K_P q₀ is linear in v as well.  Kernel levels keep their own
+        path: they get their raw features gathered from v by index.
+        """
+        m, nv = self._m, self.nv
+        dim = m + 2 * nv + 1
+        theta = np.zeros((dim, nv))
+        theta[m : m + nv] = -np.diag(self.kd)
+        theta[m + nv : m + 2 * nv] = -np.diag(self.kp)
+        theta[-1] = self.kp * self.q0
+        kernel_levels = []
+        for lev in self.levels:
+            idx = self._feature_index(lev)
+            if lev.theta is not None:
+                t_raw = lev.theta / lev.scale[:, None]
+                bias = -(lev.mean / lev.scale) @ lev.theta
+                np.add.at(theta, idx, t_raw)
+                theta[-1] += bias
+            else:
+                kernel_levels.append(_KernelPlan.build(lev, idx, self.kernel_dtype))
+        self._theta = theta
+        self._kernel_levels = kernel_levels
+        self._v = np.empty(dim)
+        self._v[-1] = 1.0
+
+    def _feature_index(self, lev: Level) -> NDArray[np.intp]:
+        m, nv = self._m, self.nv
+        parts = []
+        for name, d in zip(lev.inputs, lev.input_dims, strict=True):
+            off = self._offsets[name]
+            parts.append(np.arange(off, off + d))
+        parts.append(np.arange(m, m + 2 * nv + 1))
+        idx = np.concatenate(parts)
+        if idx.shape[0] != lev.n_features:
+            raise ShapeMismatchError(
+                f"features of level {lev.name!r}", lev.n_features, idx.shape[0]
+            )
+        return idx
+
+    def _stack_input(self, xdd: Mapping[str, Any], qd: Any, q: Any) -> FloatArray:
+        v = self._v.copy()
+        for name, off, d in zip(self._names, self._offsets.values(), self._dims, strict=True):
+            try:
+                a = xdd[name]
+            except KeyError:
+                raise UnknownNameError(
+                    "primitive", name, self._names, where="the xdd given to control()"
+                ) from None
+            a = np.asarray(a, dtype=np.float64).reshape(-1)
+            if a.shape[0] != d:
+                raise ShapeMismatchError(f"xdd[{name!r}]", (d,), a.shape)
+            v[off : off + d] = a
+        m, nv = self._m, self.nv
+        qd = np.asarray(qd, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (nv,) or qd.shape != (nv,):
+            raise ShapeMismatchError("q and qd", (nv,), (q.shape, qd.shape))
+        v[m : m + nv] = qd
+        v[m + nv : m + 2 * nv] = q
+        return v
+
+    def control(self, q: Any, qd: Any, xdd: Mapping[str, Any]) -> FloatArray:
+        """The command u = q̈ [rad/s²] at one state.
+
+        Args:
+            q: joint positions (nv,) [rad].
+            qd: joint velocities (nv,) [rad/s].
+            xdd: desired task acceleration of every primitive, name → (m,).
+        """
+        v = self._stack_input(xdd, qd, q)
+        u: FloatArray = v @ self._theta
+        for plan in self._kernel_levels:
+            u += plan.offset(v)
+        return u
+
+    def control_batch(self, Q: Any, QD: Any, XDD: Mapping[str, Any]) -> FloatArray:
+        """Commands for T states: Q, QD (T, nv), XDD name → (T, m) → U (T, nv)."""
+        Q = np.asarray(Q, dtype=np.float64)
+        QD = np.asarray(QD, dtype=np.float64)
+        if Q.ndim != 2 or Q.shape[1] != self.nv or QD.shape != Q.shape:
+            raise ShapeMismatchError("Q and QD", f"(T, {self.nv})", (Q.shape, QD.shape))
+        T = Q.shape[0]
+        cols = []
+        for name, d in zip(self._names, self._dims, strict=True):
+            if name not in XDD:
+                raise UnknownNameError("primitive", name, self._names, where="XDD")
+            a = np.asarray(XDD[name], dtype=np.float64).reshape(T, -1)
+            if a.shape != (T, d):
+                raise ShapeMismatchError(f"XDD[{name!r}]", (T, d), a.shape)
+            cols.append(a)
+        V = np.concatenate([*cols, QD, Q, np.ones((T, 1))], axis=1)
+        U: FloatArray = V @ self._theta
+        for plan in self._kernel_levels:
+            U += plan.level.offset_batch(V[:, plan.index])
+        return U
+
+    def nullspace(self, Q: FloatArray, QD: FloatArray) -> FloatArray:
+        """u₀ for a batch (T, nv)."""
+        out: FloatArray = -self.kd * QD - self.kp * (Q - self.q0)
+        return out
+
+    def level_offsets(self, Q: Any, QD: Any, XDD: Mapping[str, Any]) -> dict[str, FloatArray]:
+        """Each level's Δu_n for a batch (diagnostics), name → (T, nv)."""
+        Q = np.asarray(Q, dtype=np.float64)
+        QD = np.asarray(QD, dtype=np.float64)
+        out = {}
+        for lev in self.levels:
+            phi = lev.features([np.asarray(XDD[n]) for n in lev.inputs], QD, Q)
+            out[lev.name] = lev.offset_batch(phi)
+        return out
+
+    # -- identity ---------------------------------------------------------------------------
+    def check_robot(self, robot_sha256: str, *, allow_mismatch: bool = False) -> None:
+        """Raise unless the law was fitted for the robot with this MJCF hash."""
+        if robot_sha256 != self.robot_sha256 and not allow_mismatch:
+            raise RobotMismatchError(
+                f"This law was fitted on robot {self.robot_sha256[:12]}…,"
+                f" not on {robot_sha256[:12]}…; "
+                "refit it on demonstrations of this robot, or pass allow_robot_mismatch=True "
+                "(--allow-robot-mismatch) to use it anyway"
+            )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the law to a ``law/1`` HDF5 file (atomically)."""
+        from prioctl.io.laws import save_law
+
+        return save_law(self, path)
+
+    def __repr__(self) -> str:
+        kind = "kernel" if any(lv.is_kernel for lv in self.levels) else "linear"
+        return f"PrioritizedLaw(order={','.join(self.order)!r}, {kind}, levels={len(self.levels)})"
