@@ -38,6 +38,7 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .eval import eval_cmd
     from .files import validate
     from .fit import fit
     from .inspect_file import inspect_file
@@ -47,6 +48,7 @@ def _register() -> None:
     cli.add_command(robot)
     cli.add_command(record)
     cli.add_command(fit)
+    cli.add_command(eval_cmd)
     cli.add_command(validate)
     cli.add_command(inspect_file)
 

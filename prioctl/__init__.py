@@ -29,6 +29,7 @@ _LAZY = {
     "fit_law": ("prioctl.laws.fit", "fit_law"),
     "load_law": ("prioctl.io.laws", "load_law"),
     "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
+    "evaluate": ("prioctl.evaluate", "evaluate"),
 }
 
 
@@ -63,6 +64,7 @@ __all__ = [
     "ShapeMismatchError",
     "UnknownNameError",
     "__version__",
+    "evaluate",
     "fit_law",
     "load_demos",
     "load_law",

@@ -43,6 +43,7 @@ the moving goal keeps moving at ``gd``; the caller decides when a primitive ends
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, cast
 
@@ -342,6 +343,39 @@ class DMP:
         p = DMPParameters(w.shape[1], w.shape[0], *(float(np.asarray(d[k])) for k in cls._SCALARS))
         v = [np.asarray(d[k]) for k in cls._VECTORS]
         return cls(p, w, v[0], v[1], v[2], v[3], v[4], float(np.asarray(d["duration_demo"])))
+
+    @classmethod
+    def concatenate(cls, dmps: Sequence[DMP]) -> DMP:
+        """One DMP whose dimensions are those of ``dmps`` side by side, on one shared phase
+        (the paper's shared canonical system): stepping it equals stepping each of them with
+        the same duration, goal timing and phase."""
+        if not dmps:
+            raise InvalidParameterError("dmps", "DMP.concatenate", "at least one DMP", dmps)
+        first = dmps[0]
+        for d in dmps[1:]:
+            p, q = d.params, first.params
+            same = (p.n_basis, p.alpha_z, p.alpha_g, p.beta_g, p.basis_width) == (
+                q.n_basis,
+                q.alpha_z,
+                q.alpha_g,
+                q.beta_g,
+                q.basis_width,
+            )
+            if not same or d.duration_demo != first.duration_demo:
+                raise InvalidParameterError(
+                    "dmps",
+                    "DMP.concatenate",
+                    "DMPs with equal constants and demo duration",
+                    d.params,
+                )
+        arrays: dict[str, ArrayLike] = {
+            k: np.concatenate([np.atleast_1d(d.to_arrays()[k]) for d in dmps], axis=-1)
+            for k in cls._VECTORS
+        }
+        arrays["weights"] = np.concatenate([d.weights for d in dmps], axis=1)
+        base = first.to_arrays()
+        arrays.update({k: base[k] for k in ("duration_demo", *cls._SCALARS)})
+        return cls.from_arrays(arrays)
 
     # ------------------------------------------------------------------ evaluation
     def forcing(self, z: ArrayLike) -> FloatArray:
@@ -644,7 +678,10 @@ class DMPRunner:
         if xa.shape != (n,) or va.shape != (n,):
             name, arr = ("x", xa) if xa.shape != (n,) else ("xd", va)
             raise ShapeMismatchError(f"{name!r} of desired_acceleration", (n,), arr.shape)
-        if not (type(kp) is float and type(kd) is float):  # fast path: scalar gains
+        fast = (type(kp) is float or (type(kp) is np.ndarray and kp.shape == (n,))) and (
+            type(kd) is float or (type(kd) is np.ndarray and kd.shape == (n,))
+        )
+        if not fast:
             for name, gain in (("kp", kp), ("kd", kd)):
                 if np.shape(gain) not in ((), (n,)):
                     raise ShapeMismatchError(

@@ -92,6 +92,22 @@ class RecordDefaults:
 
 
 @dataclass(frozen=True)
+class EvalSettings:
+    """The ball-bouncing evaluation declared by the preset's ``[eval]`` table."""
+
+    apex_height: float  # [m] target above the hitting plane
+    restitution: float  # of the strategy's impact model
+    camera_rate: float  # [Hz]
+    camera_noise: float  # [m]
+    throw_height: tuple[float, float]  # [m] above the plane
+    throw_distance: tuple[float, float]  # [m] horizontal, from the target, random direction
+    throw_velocity: tuple[float, float]  # [m/s] horizontal
+    miss_margin: float  # [m]
+    workspace_radius: float  # [m]
+    cap: int  # hits
+
+
+@dataclass(frozen=True)
 class Preset:
     """A loaded, validated preset.  Build with :func:`load_preset`."""
 
@@ -112,6 +128,7 @@ class Preset:
     ball_body: str
     ball_radius: float  # [m]
     record: RecordDefaults
+    evaluation: EvalSettings
     embedded_mjcf: str | None = None  # robot MJCF text when loaded from a file's copy
     embedded_scene: str | None = None  # scene MJCF text when loaded from a file's copy
 
@@ -283,6 +300,38 @@ def _parse_record(doc: dict[str, Any], where: str) -> RecordDefaults:
     )
 
 
+def _parse_eval(doc: dict[str, Any], where: str) -> EvalSettings:
+    w = f"{where} [eval]"
+    ev = doc.get("eval", {})
+    if not isinstance(ev, dict):
+        raise PresetError(f"{w}: expected a table")
+
+    def pair(key: str, default: list[float]) -> tuple[float, float]:
+        a = _ranges(ev.get(key, default), 1, f"{w}.{key}")[0]
+        return float(a[0]), float(a[1])
+
+    cap = ev.get("cap", 100)
+    if not isinstance(cap, int) or cap < 1:
+        raise PresetError(f"{w}.cap: must be an integer ≥ 1, got {cap!r}")
+    rest = float(ev.get("restitution", 0.855))
+    if not 0 < rest <= 1:
+        raise PresetError(f"{w}.restitution: must be in (0, 1], got {rest}")
+    return EvalSettings(
+        apex_height=_positive(float(ev.get("apex_height", 0.3)), f"{w}.apex_height"),
+        restitution=rest,
+        camera_rate=_positive(float(ev.get("camera_rate", 100.0)), f"{w}.camera_rate"),
+        camera_noise=_positive(float(ev.get("camera_noise", 0.003)), f"{w}.camera_noise"),
+        throw_height=pair("throw_height", [0.35, 0.55]),
+        throw_distance=pair("throw_distance", [0.10, 0.13]),
+        throw_velocity=pair("throw_velocity", [-0.08, 0.08]),
+        miss_margin=_positive(float(ev.get("miss_margin", 0.1)), f"{w}.miss_margin"),
+        workspace_radius=_positive(
+            float(ev.get("workspace_radius", 0.25)), f"{w}.workspace_radius"
+        ),
+        cap=cap,
+    )
+
+
 def _parse(
     doc: dict[str, Any],
     path: Path,
@@ -365,6 +414,7 @@ def _parse(
         ball_body=str(ball.get("body", "ball")),
         ball_radius=float(ball.get("radius", 0.02)),
         record=_parse_record(doc, w),
+        evaluation=_parse_eval(doc, w),
         embedded_mjcf=mjcf_text,
         embedded_scene=scene_text,
     )

@@ -555,3 +555,19 @@ def test_compiled_step_equals_the_numpy_reference(
     np.testing.assert_allclose(a.xd, b.xd, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(a.xdd, b.xdd, rtol=1e-11, atol=1e-11)
     assert a.s == pytest.approx(b.s, rel=1e-14)
+
+
+def test_concatenated_dmp_steps_like_its_parts() -> None:
+    """One DMP over the dimensions of several (shared phase) = each stepped on its own."""
+    t = np.linspace(0.0, 0.6, 301)
+    a = DMP.imitate(t, np.sin(4 * t))
+    b = DMP.imitate(t, np.column_stack([t**2, np.cos(3 * t)]))
+    joint = DMP.concatenate([a, b])
+    ra = a.start(0.1, 0.5, 0.2, duration=0.5)
+    rb = b.start([0.0, 1.0], [0.3, 0.8], [0.0, -0.1], duration=0.5)
+    rj = joint.start([0.1, 0.0, 1.0], [0.5, 0.3, 0.8], [0.2, 0.0, -0.1], duration=0.5)
+    for _ in range(300):
+        for r in (ra, rb, rj):
+            r.step(0.002)
+    np.testing.assert_allclose(rj.x, np.concatenate([ra.x, rb.x]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rj.xd, np.concatenate([ra.xd, rb.xd]), rtol=0, atol=1e-12)

@@ -280,6 +280,19 @@ class PrioritizedLaw:
             u += plan.offset(v)
         return u
 
+    def control_vector(self, q: FloatArray, qd: FloatArray, xdd: FloatArray) -> FloatArray:
+        """:meth:`control` with every primitive's ẍ stacked in ``self.primitives`` order
+        (the fast path for a control loop that already holds them stacked)."""
+        m, nv = self._m, self.nv
+        v = self._v.copy()
+        v[:m] = xdd
+        v[m : m + nv] = qd
+        v[m + nv : m + 2 * nv] = q
+        u: FloatArray = v @ self._theta
+        for plan in self._kernel_levels:
+            u += plan.offset(v)
+        return u
+
     def control_batch(self, Q: Any, QD: Any, XDD: Mapping[str, Any]) -> FloatArray:
         """Commands for T states: Q, QD (T, nv), XDD name → (T, m) → U (T, nv)."""
         Q = np.asarray(Q, dtype=np.float64)

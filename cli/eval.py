@@ -1,0 +1,96 @@
+"""``prioctl eval``: score a law (or the oracle) on MuJoCo ball bouncing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+
+@click.command("eval")
+@click.argument("law", required=False, type=click.Path(path_type=Path))
+@click.option("--oracle", is_flag=True, help="Evaluate the analytic teacher instead of a law.")
+@click.option(
+    "--preset",
+    "preset_name",
+    default=None,
+    help="Preset name or TOML (default: the law's embedded preset, else bouncing).",
+)
+@click.option("--episodes", type=int, default=20, show_default=True)
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Seed of the throws and camera noise: episode k is the same for every law.",
+)
+@click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
+@click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option(
+    "--save-trajectories",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Write every episode's trajectory to this HDF5 file.",
+)
+@click.option(
+    "--allow-robot-mismatch",
+    is_flag=True,
+    help="Evaluate a law fitted on another robot than the preset's.",
+)
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def eval_cmd(
+    law: Path | None,
+    oracle: bool,
+    preset_name: str | None,
+    episodes: int,
+    seed: int,
+    cap: int | None,
+    jobs: int,
+    as_json: bool,
+    save_trajectories: Path | None,
+    allow_robot_mismatch: bool,
+    quiet: bool,
+) -> None:
+    """Count bounces until a miss, over seeded episodes (the paper's Sect. IV metric).
+
+    The ball is thrown towards the racket; its position is observed with noise and
+    filtered by a Kalman filter; the strategy sets the primitives' goals each bounce; the
+    law turns the primitives' desired accelerations into joint accelerations; computed
+    torque with torque limits drives MuJoCo.  An episode ends when the ball falls below
+    the hitting plane, leaves the reachable workspace, or the cap is reached.
+    """
+    from prioctl.evaluate import evaluate
+    from prioctl.evaluate import save_trajectories as save
+
+    if (law is None) == (not oracle):
+        raise click.UsageError("give a LAW file or --oracle (not both)")
+    if save_trajectories is not None:
+        from prioctl.io.atomic import check_writable
+
+        check_writable(save_trajectories)
+    res = evaluate(
+        law,
+        oracle=oracle,
+        preset=preset_name,
+        episodes=episodes,
+        seed=seed,
+        cap=cap,
+        jobs=jobs,
+        allow_robot_mismatch=allow_robot_mismatch,
+        keep_trajectories=save_trajectories is not None,
+        progress=False if quiet else None,
+    )
+    if save_trajectories is not None:
+        save(res, save_trajectories)
+    if as_json:
+        click.echo(json.dumps(res.to_dict()))
+        return
+    d = res.to_dict()
+    click.echo(
+        f"{d['controller']}: {d['mean']:.2f} ± {d['std']:.2f} hits over {episodes} "
+        f"episodes (cap {d['cap']}, seed {seed})"
+    )
+    click.echo(f"hits per episode: {' '.join(str(h) for h in d['hits'])}")
+    click.echo("end reasons: " + ", ".join(f"{k} {v}" for k, v in d["end_reason_counts"].items()))

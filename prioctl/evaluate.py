@@ -1,0 +1,338 @@
+"""``evaluate``: score a law (or the oracle) on ball bouncing over seeded episodes.
+
+Episodes fan out through one small executor interface (:class:`Executor`): serial or a
+process pool here; a distributed engine plugs in by implementing ``map``.  Each episode is a
+pure function of (controller, preset, seed, episode index), so the results are the same
+whatever the executor and the number of jobs.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
+
+import numpy as np
+
+from prioctl.errors import InvalidParameterError, PrioctlError
+
+if TYPE_CHECKING:
+    from prioctl.laws.law import PrioritizedLaw
+    from prioctl.preset import Preset
+    from prioctl.sim.bouncing import EpisodeResult
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+ORACLE = "oracle"
+NULLSPACE = "nullspace"
+
+
+class Executor(Protocol):
+    """Maps a picklable function over items, returning results in order."""
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]: ...
+
+
+class SerialExecutor:
+    """Runs in this process, one item after the other."""
+
+    def __init__(self, progress: Callable[[int], None] | None = None) -> None:
+        self.progress = progress
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        out = []
+        for it in items:
+            out.append(fn(it))
+            if self.progress is not None:
+                self.progress(1)
+        return out
+
+
+class ProcessExecutor:
+    """A pool of ``jobs`` worker processes (spawned, so no state leaks between runs)."""
+
+    def __init__(self, jobs: int, progress: Callable[[int], None] | None = None) -> None:
+        self.jobs = jobs
+        self.progress = progress
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx) as pool:
+            futures = [pool.submit(fn, it) for it in items]
+            out = []
+            for f in futures:
+                out.append(f.result())
+                if self.progress is not None:
+                    self.progress(1)
+            return out
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """What a worker needs to play one episode (plain data: paths, names, numbers)."""
+
+    controller: str  # a law file path, "oracle" or "nullspace"
+    preset: str  # the preset's TOML text
+    preset_source: str
+    mjcf: str
+    scene: str
+    seed: int
+    episode: int
+    cap: int
+    allow_robot_mismatch: bool = False
+    keep_trajectory: bool = False
+
+
+_CACHE: dict[tuple[str, str], Any] = {}
+
+
+def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
+    """The episode machinery and controller for a task, cached per worker process."""
+    from prioctl.preset import load_preset_text
+    from prioctl.sim.bouncing import (
+        BouncingEpisode,
+        LawController,
+        NullspaceController,
+        OracleController,
+    )
+
+    key = (task.controller, task.preset + task.mjcf)
+    if key not in _CACHE:
+        preset = load_preset_text(
+            task.preset, source=task.preset_source, mjcf_text=task.mjcf, scene_text=task.scene
+        )
+        ep = BouncingEpisode(preset)
+        ctrl: Any
+        if task.controller == ORACLE:
+            ctrl = OracleController(preset, ep.stack)
+        elif task.controller == NULLSPACE:
+            ctrl = NullspaceController(preset)
+        else:
+            from prioctl.io.laws import load_law
+
+            law = load_law(
+                task.controller,
+                robot_sha256=ep.robot.sha256,
+                allow_robot_mismatch=task.allow_robot_mismatch,
+            )
+            ctrl = LawController(law, ep.stack)
+        _CACHE.clear()
+        _CACHE[key] = (ep, ctrl)
+    ep_ctrl: tuple[Any, Any] = _CACHE[key]
+    return ep_ctrl
+
+
+def run_episode_task(task: EpisodeTask) -> EpisodeResult:
+    """Play one episode (the function the executors map)."""
+    ep, ctrl = _episode_setup(task)
+    result: EpisodeResult = ep.run(
+        ctrl,
+        seed=task.seed,
+        episode=task.episode,
+        cap=task.cap,
+        keep_trajectory=task.keep_trajectory,
+    )
+    return result
+
+
+@dataclass
+class Evaluation:
+    """Per-episode hits and end reasons, with their mean and standard deviation."""
+
+    controller: str
+    hits: list[int]
+    end_reasons: list[str]
+    mean_apex_error: list[float]
+    seed: int
+    cap: int
+    episodes: list[EpisodeResult]
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.hits))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.hits))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of ``prioctl eval --json``."""
+        reasons: dict[str, int] = {}
+        for r in self.end_reasons:
+            reasons[r] = reasons.get(r, 0) + 1
+        return {
+            "controller": self.controller,
+            "hits": list(self.hits),
+            "mean": self.mean,
+            "std": self.std,
+            "end_reasons": list(self.end_reasons),
+            "end_reason_counts": reasons,
+            "mean_apex_error": [None if np.isnan(x) else x for x in self.mean_apex_error],
+            "seed": self.seed,
+            "cap": self.cap,
+        }
+
+
+def _preset_of(law_path: Path | None, preset: str | os.PathLike[str] | Preset | None) -> Preset:
+    from prioctl.preset import Preset, load_preset
+
+    if isinstance(preset, Preset):
+        return preset
+    if preset is not None:
+        return load_preset(preset)
+    if law_path is not None:
+        from prioctl.io.laws import load_law
+        from prioctl.preset import load_preset_text
+
+        law = load_law(law_path)
+        m = law.meta
+        return load_preset_text(
+            m["robot_preset"],
+            source=f"{law_path}:/robot/preset",
+            mjcf_text=m["robot_mjcf"],
+            scene_text=m["robot_scene"],
+        )
+    return load_preset("bouncing")
+
+
+def evaluate(
+    law: str | os.PathLike[str] | PrioritizedLaw | None = None,
+    *,
+    oracle: bool = False,
+    preset: str | os.PathLike[str] | Preset | None = None,
+    episodes: int = 20,
+    seed: int = 0,
+    cap: int | None = None,
+    jobs: int = 1,
+    executor: Executor | None = None,
+    allow_robot_mismatch: bool = False,
+    keep_trajectories: bool = False,
+    progress: bool | None = None,
+) -> Evaluation:
+    """Score a law, or the analytic teacher (``oracle=True``), on ball bouncing.
+
+    Args:
+        law: a law file, or a :class:`PrioritizedLaw` (saved to a temporary file for the
+            workers); or ``"nullspace"`` for u₀ alone.
+        oracle: evaluate the analytic teacher instead of a law.
+        preset: the task (default: the law's embedded preset, else ``bouncing``).
+        episodes: number of episodes; episode k uses the same throw for every controller.
+        seed: seed of the throws and the camera noise.
+        cap: hits per episode at most (default: the preset's, 100).
+        jobs: worker processes (ignored when ``executor`` is given).
+        executor: a custom :class:`Executor`.
+        allow_robot_mismatch: evaluate a law fitted on another robot anyway.
+        keep_trajectories: keep each episode's trajectory in its result.
+        progress: a progress bar over episodes (default: when stderr is a terminal).
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+        raise InvalidParameterError("episodes", "evaluate", "an integer > 0", episodes)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs <= 0:
+        raise InvalidParameterError("jobs", "evaluate", "an integer > 0", jobs)
+    if cap is not None and (not isinstance(cap, int) or cap <= 0):
+        raise InvalidParameterError("cap", "evaluate", "an integer > 0", cap)
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise InvalidParameterError("seed", "evaluate", "an integer ≥ 0", seed)
+    if (law is None) == (not oracle):
+        raise InvalidParameterError("law", "evaluate", "a law, or oracle=True (not both)", law)
+    import tempfile
+
+    from prioctl.laws.law import PrioritizedLaw
+
+    tmpdir = None
+    if oracle:
+        name = ORACLE
+        law_path = None
+    elif isinstance(law, PrioritizedLaw):
+        tmpdir = tempfile.TemporaryDirectory()
+        law_path = law.save(Path(tmpdir.name) / "law.h5")
+        name = str(law_path)
+    elif str(law) == NULLSPACE:
+        name, law_path = NULLSPACE, None
+    else:
+        law_path = Path(str(law))
+        from prioctl.io.laws import load_law
+
+        load_law(law_path)  # fails early, in one line, on a bad file
+        name = str(law_path)
+    try:
+        pre = _preset_of(law_path, preset)
+        if law_path is not None:
+            from prioctl.io.laws import load_law
+            from prioctl.robot import mjcf_sha256
+
+            load_law(
+                law_path,
+                robot_sha256=mjcf_sha256(pre.mjcf_text),
+                allow_robot_mismatch=allow_robot_mismatch,
+            )
+        cap_v = pre.evaluation.cap if cap is None else cap
+        tasks = [
+            EpisodeTask(
+                controller=name,
+                preset=pre.text,
+                preset_source=str(pre.path),
+                mjcf=pre.mjcf_text,
+                scene=pre.scene_text,
+                seed=int(seed),
+                episode=k,
+                cap=cap_v,
+                allow_robot_mismatch=allow_robot_mismatch,
+                keep_trajectory=keep_trajectories,
+            )
+            for k in range(episodes)
+        ]
+        show = sys.stderr.isatty() if progress is None else progress
+        bar = None
+        if show:
+            from tqdm import tqdm
+
+            bar = tqdm(total=episodes, desc="eval", unit="episode", file=sys.stderr)
+        tick = bar.update if bar is not None else None
+        ex = executor or (SerialExecutor(tick) if jobs == 1 else ProcessExecutor(jobs, tick))
+        results = ex.map(run_episode_task, tasks)
+        if bar is not None:
+            bar.close()
+    finally:
+        if tmpdir is not None:
+            tmpdir.cleanup()
+    label = ORACLE if oracle else (NULLSPACE if name == NULLSPACE else str(law))
+    return Evaluation(
+        controller=label if not isinstance(law, PrioritizedLaw) else repr(law),
+        hits=[r.hits for r in results],
+        end_reasons=[r.end_reason for r in results],
+        mean_apex_error=[r.mean_apex_error for r in results],
+        seed=int(seed),
+        cap=cap_v,
+        episodes=results,
+    )
+
+
+def save_trajectories(evaluation: Evaluation, path: str | os.PathLike[str]) -> Path:
+    """Write the episodes' trajectories (``keep_trajectories=True``) to an HDF5 file."""
+    import h5py
+
+    from prioctl.io.atomic import atomic_path
+
+    final = Path(path)
+    with atomic_path(final) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["prioctl_format"] = "trajectories/1"
+        f.attrs["controller"] = evaluation.controller
+        for k, ep in enumerate(evaluation.episodes):
+            g = f.create_group(f"episode_{k:03d}")
+            g.attrs["hits"] = np.int64(ep.hits)
+            g.attrs["end_reason"] = ep.end_reason
+            for key, val in (ep.trajectory or {}).items():
+                g.create_dataset(key, data=np.asarray(val, dtype=np.float64))
+    return final
+
+
+class EvaluationError(PrioctlError):
+    """An evaluation that cannot run as asked."""

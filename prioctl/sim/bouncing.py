@@ -1,0 +1,374 @@
+"""One ball-bouncing episode in MuJoCo (the paper's Sect. IV; DESIGN.md §3 "Evaluation").
+
+The ball is thrown towards the racket from a seeded distribution.  Its position is observed
+at the camera rate with Gaussian noise and filtered by a ballistic Kalman filter; the true
+state never reaches the controller.  The strategy layer turns the estimate into the three
+primitives' goals, goal velocities and durations for each coming bounce; the DMPs give the
+desired task accelerations; the controller (a learned law, the analytic teacher as oracle,
+or u₀ alone) gives q̈; the stepper applies computed torque with torque limits.
+
+Score: hits until a miss (the ball below the plane by a margin, or farther from the target
+than the reachable workspace) or the cap.  Episode k draws its throw and its camera noise
+from ``default_rng([seed, k, 0])`` and ``default_rng([seed, k, 1])``: common random numbers,
+the same for every controller compared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from prioctl.kalman import BallKalmanFilter
+from prioctl.strategy import BouncingStrategy, HitPlan, apex_of
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from prioctl.dmp import DMPRunner
+    from prioctl.preset import Preset
+    from prioctl.robot import Robot
+    from prioctl.sim.stepper import Simulation
+    from prioctl.tasks import TaskStack, TaskState
+
+    FloatArray = NDArray[np.float64]
+
+END_REASONS = ("cap", "missed", "out of reach", "timeout")
+_REPLAN_MIN = 0.06  # [s] no goal updates closer than this to the hit
+_QUIET = 3.0  # [s] without a hit: timeout
+_SETTLED = 6  # observations after a filter (re)start before its estimate is used
+
+
+class Controller(Protocol):
+    """Maps the robot state and the primitives' desired accelerations to q̈.
+
+    ``xdd`` is every primitive's desired task acceleration stacked in the preset's order
+    (the rows of ``tasks``, a :class:`~prioctl.tasks.TaskStack` evaluation).
+    """
+
+    def __call__(
+        self, q: FloatArray, qd: FloatArray, xdd: FloatArray, tasks: TaskState
+    ) -> FloatArray: ...
+
+
+@dataclass
+class EpisodeResult:
+    """One episode.
+
+    Attributes:
+        hits: racket–ball contacts before the episode ended.
+        end_reason: one of :data:`END_REASONS`.
+        duration: simulated time [s].
+        apex_errors: per bounce, distance of the true apex from the target [m].
+        predicted_apex: per bounce, (strategy's apex estimate, true apex) pairs.
+        clipped: control ticks whose torque was clipped.
+    """
+
+    hits: int
+    end_reason: str
+    duration: float
+    apex_errors: list[float] = field(default_factory=list)
+    predicted_apex: list[tuple[list[float], list[float]]] = field(default_factory=list)
+    clipped: int = 0
+    trajectory: dict[str, Any] | None = None
+
+    @property
+    def mean_apex_error(self) -> float:
+        return float(np.mean(self.apex_errors)) if self.apex_errors else float("nan")
+
+
+class BouncingEpisode:
+    """Everything one episode needs, built once and reused for several episodes.
+
+    Args:
+        preset: the preset (scene, primitives, gains, evaluation settings).
+        robot, sim: built from the preset when omitted.
+    """
+
+    def __init__(
+        self, preset: Preset, robot: Robot | None = None, sim: Simulation | None = None
+    ) -> None:
+        from prioctl.primitives import Primitive
+        from prioctl.sim import Simulation
+        from prioctl.tasks import TaskStack
+
+        self.preset = preset
+        self.robot = robot if robot is not None else preset.robot()
+        self.sim = sim if sim is not None else Simulation(preset, self.robot)
+        self.ev = preset.evaluation
+        self.prims = [Primitive.from_preset(preset, n) for n in preset.primitive_names]
+        self.stack: TaskStack = TaskStack([p.spec.task for p in self.prims])
+        from prioctl.dmp import DMP
+
+        # the primitives share one phase (the paper's shared canonical system): one DMP
+        # over all their components steps them together
+        self.dmp = DMP.concatenate([p.dmp for p in self.prims])
+        self.kp = np.concatenate([np.full(p.spec.task.dim, p.spec.kp) for p in self.prims])
+        self.kd = np.concatenate([np.full(p.spec.task.dim, p.spec.kd) for p in self.prims])
+        nv = self.robot.nv
+        home = self.stack.evaluate_kinematics(self.robot.site_kinematics(preset.q0, np.zeros(nv)))
+        self.home = home.x.copy()
+        self.home_pos, _ = self.robot.site_pose(preset.q0)
+        # the ball centre touches the racket this far above the racket centre
+        half = self._racket_half_thickness()
+        self.contact_offset = preset.ball_radius + half
+        plane = float(self.home_pos[2]) + self.contact_offset
+        target = np.array([self.home_pos[0], self.home_pos[1], plane + self.ev.apex_height])
+        self.strategy = BouncingStrategy(plane, target, restitution=self.ev.restitution)
+        self._rows = {p.name: (p, sl) for p, sl in zip(self.prims, self.stack.slices, strict=True)}
+
+    def _racket_half_thickness(self) -> float:
+        m = self.sim.model
+        best = 0.0
+        for g in range(m.ngeom):
+            if (
+                m.geom_contype[g] & 1
+                and m.geom_bodyid[g] != self.sim.ball_body
+                and m.geom_type[g] == 5
+            ):
+                best = max(best, float(m.geom_size[g, 1]))  # cylinder half-height
+        return best
+
+    # -- goals --------------------------------------------------------------------------------
+    def _goals(self, plan: HitPlan) -> tuple[FloatArray, FloatArray]:
+        """Goal and goal velocity of every primitive's components (stacked) for a hit."""
+        n, vr = plan.normal, plan.racket_velocity
+        racket = plan.intercept - self.contact_offset * n  # racket centre at the hit
+        values = {
+            "pos_x": racket[0],
+            "pos_y": racket[1],
+            "pos_z": racket[2],
+            "normal_x": n[0],
+            "normal_y": n[1],
+            "normal_z": n[2],
+        }
+        rates = {
+            "pos_x": vr[0],
+            "pos_y": vr[1],
+            "pos_z": vr[2],
+            "normal_x": 0.0,
+            "normal_y": 0.0,
+            "normal_z": 0.0,
+        }
+        comps = [c for p in self.prims for c in p.spec.task.components]
+        return np.array([values[c] for c in comps]), np.array([rates[c] for c in comps])
+
+    def _start(self, st: TaskState, plan: HitPlan | None, t: float) -> DMPRunner:
+        """All primitives' DMPs (one runner) from the racket's state towards the plan."""
+        if plan is None:
+            return self.dmp.start(st.x, self.home, 0.0, duration=1.0, yd0=st.xd)
+        g, gd = self._goals(plan)
+        return self.dmp.start(st.x, g, gd, duration=max(plan.t_hit - t, 0.05), yd0=st.xd)
+
+    # -- the episode ------------------------------------------------------------------------
+    def throw(self, seed: int, episode: int) -> tuple[FloatArray, FloatArray]:
+        """The ball's start position and velocity of episode k (common random numbers).
+
+        The ball starts at rest vertically, ``throw_height`` above the plane, and lands
+        ``throw_distance`` from the target in a random direction.
+        """
+        rng = np.random.default_rng([seed, episode, 0])
+        ev, tgt = self.ev, self.strategy.target
+        vel = np.array([rng.uniform(*ev.throw_velocity), rng.uniform(*ev.throw_velocity), 0.0])
+        height = rng.uniform(*ev.throw_height)
+        fall = np.sqrt(2 * height / self.strategy.g)  # [s] to the plane
+        dist, angle = rng.uniform(*ev.throw_distance), rng.uniform(0.0, 2 * np.pi)
+        land = tgt[:2] + dist * np.array([np.cos(angle), np.sin(angle)])
+        pos = np.array([*(land - vel[:2] * fall), self.strategy.plane + height])
+        return pos, vel
+
+    def run(
+        self,
+        controller: Controller,
+        *,
+        seed: int,
+        episode: int,
+        cap: int | None = None,
+        keep_trajectory: bool = False,
+    ) -> EpisodeResult:
+        """Play one episode with ``controller``."""
+        sim, robot, ev, strat = self.sim, self.robot, self.ev, self.strategy
+        cap = ev.cap if cap is None else cap
+        pos, vel = self.throw(seed, episode)
+        noise_rng = np.random.default_rng([seed, episode, 1])
+        sim.reset(self.preset.q0, np.zeros(robot.nv), ball_pos=pos, ball_vel=vel)
+        kf = BallKalmanFilter(ev.camera_noise)
+        dt = sim.control_dt
+        cam_every = max(1, round(1.0 / (ev.camera_rate * dt)))
+        st = self.stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
+        runner = self._start(st, None, 0.0)
+        kp, kd = self.kp, self.kd
+        plan: HitPlan | None = None
+        epoch = 0  # filter restarts seen when the current plan was made from the model
+        from_model = False
+        pending_apex: list[float] | None = None
+        hits, clipped = 0, 0
+        last_hit_t = -1.0
+        prev_vz = float(vel[2])
+        apex_errors: list[float] = []
+        predicted: list[tuple[list[float], list[float]]] = []
+        predicted_now: list[float] | None = None
+        reason = "timeout"
+        traj: dict[str, list[Any]] | None = (
+            {"t": [], "q": [], "ball": [], "ball_est": []} if keep_trajectory else None
+        )
+        k = 0
+        limit = (cap + 2) * (strat.flight + 0.5) + 2.0
+        t = 0.0
+        while t < limit:
+            t = k * dt
+            q, qd = sim.q, sim.qd
+            st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+            if k % cam_every == 0:
+                true_p, _ = sim.ball_state()
+                kf.update(t, true_p + noise_rng.normal(scale=ev.camera_noise, size=3))
+                fresh = (
+                    kf.ready and kf.updates >= _SETTLED and (not from_model or kf.restarts > epoch)
+                )
+                if plan is not None and t >= plan.t_hit + 0.5 * (kf.restarts == epoch):
+                    plan = None  # the ball did not come back as planned: wait for the filter
+                if plan is None and fresh:
+                    p, v = kf.state(t)
+                    plan = strat.plan(t, p, v)
+                    from_model = False
+                    if plan is not None:
+                        runner = self._start(st, plan, t)
+                elif plan is not None and fresh and t < plan.t_hit - _REPLAN_MIN:
+                    p, v = kf.state(t)
+                    new = strat.plan(t, p, v)
+                    if new is not None:
+                        if predicted_now is None and v[2] > 0 and hits > 0:
+                            predicted_now = apex_of(p, v).tolist()
+                        from_model = False
+                        plan = new
+                        g, gd = self._goals(plan)
+                        runner.set_goal(g, gd, time_to_go=plan.t_hit - t)
+            if plan is not None and t >= plan.t_hit + 2 * dt and not from_model:
+                # the hit is due: plan the next bounce from the model's outgoing ball
+                p, v = strat.after_hit(plan)
+                age = t - plan.t_hit
+                p = p + v * age
+                p[2] -= 0.5 * strat.g * age * age
+                v = v.copy()
+                v[2] -= strat.g * age
+                nxt = strat.plan(t, p, v)
+                if nxt is not None:
+                    plan = nxt
+                    from_model = True
+                    epoch = kf.restarts
+                    runner = self._start(st, plan, t)
+            xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
+            u = controller(q, qd, xdd, st)
+            res = sim.step(u, q, qd)
+            clipped += res.clipped
+            runner.step(dt)
+            k += 1
+            bp, bv = sim.ball_state()
+            if traj is not None:
+                traj["t"].append(t)
+                traj["q"].append(q)
+                traj["ball"].append(bp)
+                traj["ball_est"].append(kf.state(t)[0] if kf.ready else np.full(3, np.nan))
+            vz = float(bv[2])
+            if prev_vz < 0 <= vz and bp[2] < strat.plane + 0.1 and t - last_hit_t > 0.1:
+                hits += 1
+                last_hit_t = t
+                pending_apex = None
+                if hits >= cap:
+                    reason = "cap"
+                    break
+            if prev_vz > 0 >= vz and hits > 0:
+                true_apex = bp.tolist()
+                apex_errors.append(float(np.linalg.norm(bp - strat.target)))
+                if predicted_now is not None:
+                    predicted.append((predicted_now, true_apex))
+                predicted_now = None
+                del pending_apex
+                pending_apex = None
+            prev_vz = vz
+            if bp[2] < strat.plane - ev.miss_margin:
+                reason = "missed"
+                break
+            if float(np.hypot(*(bp[:2] - strat.target[:2]))) > ev.workspace_radius:
+                reason = "out of reach"
+                break
+            if t - max(last_hit_t, 0.0) > _QUIET + strat.flight:
+                reason = "timeout"
+                break
+        result = EpisodeResult(
+            hits=hits,
+            end_reason=reason,
+            duration=t,
+            apex_errors=apex_errors,
+            predicted_apex=predicted,
+            clipped=clipped,
+        )
+        if traj is not None:
+            result.trajectory = {key: np.asarray(val) for key, val in traj.items()}
+        return result
+
+
+# -- controllers ------------------------------------------------------------------------------
+
+
+class LawController:
+    """A learned law: u = law.control(q, q̇, ẍ), ẍ reordered from the preset's stack."""
+
+    def __init__(self, law: Any, stack: TaskStack) -> None:
+        self.law = law
+        names = [t.name for t in stack.tasks]
+        self.index = np.concatenate(
+            [
+                np.arange(stack.slices[names.index(n)].start, stack.slices[names.index(n)].stop)
+                for n in law.primitives
+            ]
+        )
+
+    def __call__(
+        self, q: FloatArray, qd: FloatArray, xdd: FloatArray, tasks: TaskState
+    ) -> FloatArray:
+        out: FloatArray = self.law.control_vector(q, qd, xdd[self.index])
+        return out
+
+
+class OracleController:
+    """The analytic teacher: the preset's primitives in priority order, then u₀."""
+
+    def __init__(self, preset: Preset, stack: TaskStack, metric: str = "identity") -> None:
+        from prioctl.teacher import PrioritizedTeacher
+
+        self.preset = preset
+        self.stack = stack
+        self.teacher = PrioritizedTeacher(metric)  # type: ignore[arg-type]
+        self.names = [t.name for t in stack.tasks]
+        self.robot: Robot | None = None
+
+    def __call__(
+        self, q: FloatArray, qd: FloatArray, xdd: FloatArray, tasks: TaskState
+    ) -> FloatArray:
+        from prioctl.teacher import nullspace_control
+
+        p = self.preset
+        u0 = nullspace_control(q, qd, p.q0, p.kp_null, p.kd_null)
+        rhs = xdd - tasks.drift
+        mass = None
+        if self.teacher.needs_mass:
+            assert self.robot is not None
+            mass = self.robot.mass_matrix(q)
+        return self.teacher.solve_stacked(tasks.jacobian, rhs, self.stack.sizes, u0, mass=mass)
+
+
+class NullspaceController:
+    """u = u₀ only: no primitive at all (a baseline that must fail)."""
+
+    def __init__(self, preset: Preset) -> None:
+        self.preset = preset
+
+    def __call__(
+        self, q: FloatArray, qd: FloatArray, xdd: FloatArray, tasks: TaskState
+    ) -> FloatArray:
+        from prioctl.teacher import nullspace_control
+
+        p = self.preset
+        return nullspace_control(q, qd, p.q0, p.kp_null, p.kd_null)
