@@ -190,3 +190,31 @@ def test_eval_refuses_bad_law_files_and_other_robots(tmp_path: Path) -> None:
     assert code == 0, text
     d = json.loads(text)
     assert set(d) >= {"hits", "mean", "std", "end_reasons"} and len(d["hits"]) == 1
+
+
+def test_eval_refuses_a_law_file_that_fails_validation_and_saves_trajectories(
+    tmp_path: Path,
+) -> None:
+    import h5py
+
+    from prioctl.laws.fit import fit_law
+    from prioctl.recorder import record
+
+    demos = tmp_path / "d.h5"
+    record(demos, seconds=0.2, progress=False)
+    law = fit_law(demos, single=True, lam=1.0).save(tmp_path / "law.h5")
+    broken = tmp_path / "broken.h5"
+    broken.write_bytes(law.read_bytes())
+    with h5py.File(broken, "r+") as f:
+        f["levels/0_single/theta"][3, 2] = np.nan
+    code, text = _eval([str(broken), "--episodes", "1"])
+    assert code != 0 and "theta" in text and len(text.strip().splitlines()) == 1, text
+    out = tmp_path / "traj.h5"
+    code, text = _eval([str(law), "--episodes", "2", "--cap", "2", "--save-trajectories", str(out)])
+    assert code == 0, text
+    with h5py.File(out) as f:
+        assert sorted(f) == ["episode_000", "episode_001"]
+        g = f["episode_000"]
+        assert g["q"].shape[1] == 7 and g["ball"].shape == (g["t"].shape[0], 3)
+        # the recorded ball is MuJoCo's: it starts where the throw puts it
+        assert np.all(np.diff(g["t"][()]) > 0)
