@@ -241,22 +241,9 @@ def open_demos_file(path: Path) -> _Open:
 
 
 def _open_h5(path: Path) -> h5py.File:
-    h5py = _h5()
-    if not path.exists():
-        raise DemosFileError(f"{path} does not exist")
-    if path.is_dir():
-        raise DemosFileError(f"{path} is a directory, not an HDF5 file")
-    try:
-        is_h5 = h5py.is_hdf5(path)
-    except OSError as exc:
-        raise DemosFileError(f"Cannot read {path}: {exc}") from None
-    if not is_h5:
-        raise DemosFileError(f"{path} is not an HDF5 file")
-    try:
-        return h5py.File(path, "r")
-    except Exception as exc:  # truncated or corrupted: h5py raises OSError and others
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DemosFileError(f"Cannot open {path} (truncated or corrupted?): {msg}") from None
+    from prioctl.io.h5open import open_readonly
+
+    return open_readonly(path, DemosFileError)
 
 
 def _read(ds: Any, where: str) -> NDArray[Any]:

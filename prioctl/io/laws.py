@@ -217,14 +217,6 @@ def _plain(v: Any) -> Any:
 
 
 def _open(p: Path) -> Any:
-    import h5py
+    from prioctl.io.h5open import open_readonly
 
-    if not p.exists():
-        raise LawFileError(f"{p} does not exist")
-    if p.is_dir() or not h5py.is_hdf5(p):
-        raise LawFileError(f"{p} is not an HDF5 file")
-    try:
-        return h5py.File(p, "r")
-    except Exception as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise LawFileError(f"Cannot open {p} (truncated or corrupted?): {msg}") from None
+    return open_readonly(p, LawFileError)

@@ -98,20 +98,12 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
 
 def summarize(path: str | os.PathLike[str]) -> list[str]:
     """Summary of any prioctl file, by its ``prioctl_format``."""
-    import h5py
-
     from prioctl.io.demos import DemosFileError
+    from prioctl.io.h5open import open_readonly
 
     p = Path(path)
-    if not p.exists():
-        raise DemosFileError(f"{p} does not exist")
-    if p.is_dir() or not h5py.is_hdf5(p):
-        raise DemosFileError(f"{p} is not an HDF5 file")
-    try:
-        with h5py.File(p, "r") as f:
-            fmt = f.attrs.get("prioctl_format", "")
-    except Exception as exc:
-        raise DemosFileError(f"Cannot open {p} (truncated or corrupted?): {exc}") from None
+    with open_readonly(p, DemosFileError) as f:
+        fmt = f.attrs.get("prioctl_format", "")
     if str(fmt).startswith("law/"):
         return summarize_law(p)
     return summarize_demos(p)
