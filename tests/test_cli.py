@@ -28,3 +28,21 @@ def test_robot_check_reports_agreement_below_1e_8() -> None:
     assert len(figures) == 4
     assert all(0 < f < 1e-8 for f in figures)
     assert "racket_centre" in res.output and "j7" in res.output
+
+
+def test_inspect_summarizes_demos_and_laws(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from prioctl.laws.fit import fit_law
+    from prioctl.recorder import record
+
+    demos = tmp_path / "d.h5"
+    record(demos, seconds=0.2, seed=4, progress=False)
+    res = CliRunner().invoke(cli, ["inspect", str(demos)])
+    assert res.exit_code == 0, res.output
+    assert "100 samples" in res.output and "seed 4" in res.output
+    assert "priority hit > move > orient" in res.output
+    law = fit_law(demos, "orient,hit,move", lam=1.0).save(tmp_path / "law.h5")
+    res = CliRunner().invoke(cli, ["inspect", str(law)])
+    assert res.exit_code == 0, res.output
+    assert "orient ⪰ hit ⪰ move" in res.output and "lam 1" in res.output
+    res = CliRunner().invoke(cli, ["inspect", str(tmp_path / "none.h5")])
+    assert res.exit_code == 1 and "does not exist" in res.output
