@@ -8,9 +8,11 @@ The teacher puts primitive i first, the held ones below it, and the null-space c
 u₀ plus smooth exploration ξ in what is left; the exploration makes the data
 inconsistent (many u for one ẍ), which is what the reward-weighted regression resolves.
 
-Every random choice comes from ``numpy.random.default_rng([seed, k])`` with k the
-primitive's index in the preset, so a primitive's data depend only on the seed and the
-preset, not on which other primitives are recorded in the same call.
+Every random choice is seeded: the exploration of primitive k (its index in the preset)
+comes from ``numpy.random.default_rng([seed, k])`` and the parameters of its variant v from
+``default_rng([seed, k, v])`` (stored per variant as ``variants/seed``), so a primitive's
+data depend only on the seed and the preset, not on which other primitives are recorded in
+the same call, and any variant can be re-drawn from its stored seed.
 """
 
 from __future__ import annotations
@@ -163,6 +165,7 @@ def record(
             metric=metric,
             rng=rng,
             seed=seed,
+            index=k,
             progress=show,
         )
     teacher = TeacherSettings(
@@ -204,6 +207,7 @@ def record_primitive(
     metric: str,
     rng: np.random.Generator,
     seed: int,
+    index: int = 0,
     progress: bool = False,
 ) -> Recording:
     """Demonstrate one primitive for ``seconds`` of simulated time (see module docstring)."""
@@ -235,7 +239,7 @@ def record_primitive(
     XDD = np.empty((n, m_total))
     Z = np.empty(n)
     vs: dict[str, list[Any]] = {
-        k: [] for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0")
+        k: [] for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0", "seed")
     }
     ranges = active.variants
     sl_a = stack.slices[0]
@@ -247,9 +251,11 @@ def record_primitive(
     bar = _progress_bar(n, f"record {name}", progress)
     while k < n:
         st = stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
-        duration = float(rng.uniform(*ranges.duration))
-        goal = home[sl_a] + rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
-        gd = rng.uniform(ranges.goal_velocity[:, 0], ranges.goal_velocity[:, 1])
+        v_seed = np.array([seed, index, v_index], dtype=np.int64)
+        v_rng = np.random.default_rng(v_seed.tolist())
+        duration = float(v_rng.uniform(*ranges.duration))
+        goal = home[sl_a] + v_rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
+        gd = v_rng.uniform(ranges.goal_velocity[:, 0], ranges.goal_velocity[:, 1])
         runners = []
         for p, sl in zip(prims, stack.slices, strict=True):
             x0, xd0 = st.x[sl], st.xd[sl]
@@ -266,6 +272,7 @@ def record_primitive(
         vs["g"].append(goal)
         vs["gd"].append(gd)
         vs["yd0"].append(st.xd[sl_a].copy())
+        vs["seed"].append(v_seed)
         for j in range(k, stop):
             q, qd = sim.q, sim.qd
             st = stack.evaluate_kinematics(robot.site_kinematics(q, qd))

@@ -133,6 +133,11 @@ def test_samples_and_variants_are_consistent(demos_path: Path) -> None:
             for k, (a, b) in enumerate(zip(v["start"], v["stop"], strict=True)):
                 assert np.all(pd.variant[a:b] == k)
             np.testing.assert_allclose(v["y0"], pd.x[name][v["start"]], atol=1e-12)
+            # each variant can be re-drawn from its stored seed
+            ranges = d.preset.primitive(name).variants
+            for k, entropy in enumerate(v["seed"]):
+                rng = np.random.default_rng(entropy.tolist())
+                assert rng.uniform(*ranges.duration) == v["duration"][k]
             z = pd.z[name]
             assert np.all((z > 0) & (z <= 1))
             assert z[0] == 1.0

@@ -70,7 +70,9 @@ class Recording:
     clipped: NDArray[np.bool_]  # (T,)
     variant: NDArray[np.int64]  # (T,)
     tasks: dict[str, TaskTrace]
-    variants: dict[str, NDArray[Any]]  # start, stop (V,) int; duration (V,); y0, g, gd, yd0 (V, m)
+    variants: dict[
+        str, NDArray[Any]
+    ]  # start, stop (V,), seed (V, 3) int; duration (V,); y0, g, gd, yd0 (V, m)
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,7 @@ def _write_recording(parent: h5py.Group, rec: Recording) -> None:
         for key in ("x", "xd", "xdd", "z"):
             put(tg, key, np.asarray(getattr(trace, key), dtype=np.float64))
     vg = g.create_group("variants")
-    for key in ("start", "stop"):
+    for key in ("start", "stop", "seed"):
         put(vg, key, np.asarray(rec.variants[key], dtype=np.int64))
     put(vg, "duration", np.asarray(rec.variants["duration"], dtype=np.float64), "s")
     for key in ("y0", "g", "gd", "yd0"):
@@ -352,7 +354,7 @@ class PrimitiveDemos:
     def variants(self) -> dict[str, NDArray[Any]]:
         return {
             k: self._get(f"variants/{k}")
-            for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0")
+            for k in ("start", "stop", "duration", "y0", "g", "gd", "yd0", "seed")
         }
 
     @property
