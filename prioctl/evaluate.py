@@ -52,6 +52,16 @@ class SerialExecutor:
         return out
 
 
+def _start_method() -> str:
+    """``spawn`` (no state leaks into workers), unless the main program is not a file that a
+    spawned worker could re-import (a script read from stdin): then ``fork`` on POSIX."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path is not None and not Path(path).is_file() and os.name == "posix":
+        return "fork"
+    return "spawn"
+
+
 class ProcessExecutor:
     """A pool of ``jobs`` worker processes (spawned, so no state leaks between runs)."""
 
@@ -63,7 +73,7 @@ class ProcessExecutor:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context(_start_method())
         with ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx) as pool:
             futures = [pool.submit(fn, it) for it in items]
             out = []
