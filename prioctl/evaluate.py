@@ -100,7 +100,7 @@ class EpisodeTask:
     keep_trajectory: bool = False
 
 
-_CACHE: dict[tuple[str, str], Any] = {}
+_CACHE: dict[tuple[str, str], Any] = {}  # per worker process: episode machinery, controller
 
 
 def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
@@ -113,7 +113,11 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
         OracleController,
     )
 
-    key = (task.controller, task.preset + task.mjcf)
+    stamp = ""
+    if task.controller not in (ORACLE, NULLSPACE):
+        st = os.stat(task.controller)
+        stamp = f"{st.st_mtime_ns}:{st.st_size}"  # a re-fitted law file is a new controller
+    key = (f"{task.controller}@{stamp}:{task.allow_robot_mismatch}", task.preset + task.mjcf)
     if key not in _CACHE:
         preset = load_preset_text(
             task.preset, source=task.preset_source, mjcf_text=task.mjcf, scene_text=task.scene
@@ -299,6 +303,7 @@ def evaluate(
             )
             for k in range(episodes)
         ]
+        _CACHE.clear()  # forked workers and the serial executor start from a clean cache
         show = sys.stderr.isatty() if progress is None else progress
         bar = None
         if show:

@@ -9,8 +9,9 @@ u₀ plus smooth exploration ξ in what is left; the exploration makes the data
 inconsistent (many u for one ẍ), which is what the reward-weighted regression resolves.
 
 Every random choice is seeded: the exploration of primitive k (its index in the preset)
-comes from ``numpy.random.default_rng([seed, k])`` and the parameters of its variant v from
-``default_rng([seed, k, v])`` (stored per variant as ``variants/seed``), so a primitive's
+comes from ``numpy.random.default_rng([seed, k, 0])`` and the parameters of its variant v
+from ``default_rng([seed, k, 1, v])`` (stored per variant as ``variants/seed``; distinct
+streams, since a SeedSequence ignores trailing zeros), so a primitive's
 data depend only on the seed and the preset, not on which other primitives are recorded in
 the same call, and any variant can be re-drawn from its stored seed.
 """
@@ -127,13 +128,33 @@ def record(
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InvalidParameterError("seed", "record", "an integer ≥ 0", seed)
     names = _check_args(pre, primitives, seconds, rate)
+    if append and force:
+        raise InvalidParameterError(
+            "force",
+            "record",
+            "not combined with append (append adds to a file, force replaces it)",
+            True,
+        )
+    from prioctl.teacher import METRICS
+
+    if metric not in METRICS:
+        raise UnknownNameError("metric", metric, METRICS)
+    teacher = TeacherSettings(
+        metric=metric,
+        rcond=TEACHER_RCOND,
+        control_rate=rate,
+        physics_timestep=pre.physics_timestep,
+        q0=pre.q0,
+        kp_null=pre.kp_null,
+        kd_null=pre.kd_null,
+    )
     out = Path(output)
     check_writable(out)
     if out.exists():
         if force:
             append = False
         elif append:
-            check_append_target(out, pre, names, overwrite)
+            check_append_target(out, pre, names, overwrite, teacher)
             _check_tasks_compatible(out, pre, names)
         else:
             raise OutputExistsError(
@@ -144,17 +165,14 @@ def record(
     if pre.control_rate != rate:
         pre = _with_rate(pre, rate)
     from prioctl.sim import Simulation
-    from prioctl.teacher import METRICS
 
-    if metric not in METRICS:
-        raise UnknownNameError("metric", metric, METRICS)
     robot = pre.robot()
     sim = Simulation(pre, robot)
     show = sys.stderr.isatty() if progress is None else progress
     recs = {}
     for name in names:
         k = pre.primitive_names.index(name)
-        rng = np.random.default_rng([seed, k])
+        rng = np.random.default_rng([seed, k, 0])  # exploration; variants use [seed, k, 1, v]
         recs[name] = record_primitive(
             sim,
             robot,
@@ -168,15 +186,6 @@ def record(
             index=k,
             progress=show,
         )
-    teacher = TeacherSettings(
-        metric=metric,
-        rcond=TEACHER_RCOND,
-        control_rate=rate,
-        physics_timestep=pre.physics_timestep,
-        q0=pre.q0,
-        kp_null=pre.kp_null,
-        kd_null=pre.kd_null,
-    )
     return write_demos(out, recs, preset=pre, teacher=teacher, append=append)
 
 
@@ -251,7 +260,7 @@ def record_primitive(
     bar = _progress_bar(n, f"record {name}", progress)
     while k < n:
         st = stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
-        v_seed = np.array([seed, index, v_index], dtype=np.int64)
+        v_seed = np.array([seed, index, 1, v_index], dtype=np.int64)
         v_rng = np.random.default_rng(v_seed.tolist())
         duration = float(v_rng.uniform(*ranges.duration))
         goal = home[sl_a] + v_rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])

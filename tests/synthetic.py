@@ -125,7 +125,7 @@ def write_synthetic_demos(
                 "g": np.zeros((n_variants, m)),
                 "gd": np.zeros((n_variants, m)),
                 "yd0": np.zeros((n_variants, m)),
-                "seed": np.zeros((n_variants, 3), dtype=np.int64),
+                "seed": np.zeros((n_variants, 4), dtype=np.int64),
             },
         )
     teacher = TeacherSettings(

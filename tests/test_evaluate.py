@@ -218,3 +218,22 @@ def test_eval_refuses_a_law_file_that_fails_validation_and_saves_trajectories(
         assert g["q"].shape[1] == 7 and g["ball"].shape == (g["t"].shape[0], 3)
         # the recorded ball is MuJoCo's: it starts where the throw puts it
         assert np.all(np.diff(g["t"][()]) > 0)
+
+
+def test_a_refitted_law_file_is_evaluated_anew(tmp_path: Path) -> None:
+    from prioctl.laws.fit import fit_law
+    from prioctl.recorder import record
+
+    demos = tmp_path / "d.h5"
+    record(demos, seconds=0.3, progress=False)
+    path = tmp_path / "law.h5"
+    fit_law(demos, lam=1.0).save(path)
+    a = evaluate(path, episodes=1, cap=3, progress=False, keep_trajectories=True)
+    import time as _time
+
+    _time.sleep(0.01)
+    fit_law(demos, single=True, lam=1.0).save(path)
+    b = evaluate(path, episodes=1, cap=3, progress=False, keep_trajectories=True)
+    qa, qb = a.episodes[0].trajectory["q"], b.episodes[0].trajectory["q"]  # type: ignore[index]
+    n = min(len(qa), len(qb))
+    assert not np.array_equal(qa[:n], qb[:n])

@@ -221,7 +221,7 @@ def test_execution_is_u0_plus_the_sum_of_level_offsets(demos: Path, heldout: Pat
 
 
 def test_lam_auto_picks_the_grid_minimum_of_the_held_out_error(demos: Path) -> None:
-    law = fit_law(demos, ORDER, lam="auto", lam_grid=[1e-3, 1e-1, 10.0, 1e3], folds=3)
+    law = fit_law(demos, ORDER, lam="auto", lam_grid=[1e-3, 1e-1, 10.0, 1e3], folds=2)
     sel = law.meta["selection"]
     errs = np.asarray(sel["cv_error"])[0]
     assert law.meta["lam"] == sel["lam_grid"][int(np.argmin(errs))]
@@ -329,10 +329,49 @@ def test_fit_refuses_missing_primitives_bad_files_and_too_few_samples(
 
 def test_fit_cli_writes_a_law_and_reports_the_selection(demos: Path, tmp_path: Path) -> None:
     out = tmp_path / "law.h5"
-    code, text = _fit_cli([str(demos), "--lam", "auto", "--folds", "3", "-o", str(out)])
+    code, text = _fit_cli([str(demos), "--lam", "auto", "--folds", "2", "-o", str(out)])
     assert code == 0, text
     assert "selection" in text and out.exists()
     law = load_law(out)
-    assert law.meta["lam_rule"].startswith("3-fold")
+    assert law.meta["lam_rule"].startswith("2-fold")
     with pytest.raises(PrioctlError):
         load_law(tmp_path / "none.h5")
+
+
+def test_linear_crkr_is_the_primal_of_the_cost_regularized_dual(demos: Path) -> None:
+    """θ from (ΦᵀC⁻¹Φ + λI)⁻¹ΦᵀC⁻¹Û predicts like the dual k(s)ᵀ(K + λ diag(c))⁻¹Û."""
+    lam = 2.0
+    law = fit_law(demos, "hit", lam=lam, regularizer="crkr")
+    phi, uhat, _ = _raw_level_data(demos, "hit")
+    lev = law.levels[0]
+    z = (phi - lev.mean) / lev.scale
+    cost = np.sum(uhat**2, axis=1)
+    dual = np.linalg.solve(z @ z.T + lam * np.diag(cost), uhat)
+    np.testing.assert_allclose(z @ lev.theta, z @ (z.T @ dual), rtol=1e-6, atol=1e-8)
+    assert not np.allclose(lev.theta, fit_law(demos, "hit", lam=lam).levels[0].theta)
+
+
+def test_grids_and_counts_are_validated(demos: Path) -> None:
+    with pytest.raises(PrioctlError, match="'alpha_grid'"):
+        fit_law(demos, ORDER, alpha="auto", alpha_grid=[0.0, 1.0])
+    with pytest.raises(PrioctlError, match="'lam_grid'"):
+        fit_law(demos, ORDER, lam="auto", lam_grid=[-1.0])
+    law = fit_law(demos, ORDER, lam="auto", lam_grid=np.array([0.1, 10.0]), folds=2)
+    assert law.meta["lam"] in (0.1, 10.0)
+    with pytest.raises(PrioctlError, match="'folds'"):
+        fit_law(demos, ORDER, folds=2.5)  # type: ignore[arg-type]
+    with pytest.raises(PrioctlError, match="'lam'"):
+        fit_law(demos, ORDER, lam=True)  # type: ignore[arg-type]
+
+
+def test_control_batch_refuses_transposed_inputs(demos: Path, heldout: Path) -> None:
+    from prioctl.errors import ShapeMismatchError
+
+    law = fit_law(demos, ORDER, lam=1.0)
+    q, qd, xdd = _states(heldout)[0]
+    bad = dict(xdd)
+    bad["move"] = xdd["move"].T.copy()
+    with pytest.raises(ShapeMismatchError, match="move"):
+        law.control_batch(q, qd, bad)
+    with pytest.raises(ShapeMismatchError):
+        law.control_vector(q[0], qd[0], np.zeros(3))

@@ -337,3 +337,25 @@ def test_preset_object_and_name_record_the_same(tmp_path: Path, preset: Preset) 
     with load_demos(a) as da, load_demos(b) as db:
         np.testing.assert_array_equal(da["hit"].u, db["hit"].u)
         assert da.preset.text == load_preset("bouncing").text
+
+
+def test_appending_needs_the_same_teacher_settings_and_never_with_force(tmp_path: Path) -> None:
+    out = tmp_path / "d.h5"
+    record(out, seconds=0.1, primitives=["hit"], progress=False)
+    before = out.read_bytes()
+    for kw, what in (({"rate": 250.0}, "control_rate"), ({"metric": "inertia"}, "metric")):
+        with pytest.raises(PrioctlError, match=what):
+            record(out, seconds=0.1, primitives=["move"], append=True, progress=False, **kw)  # type: ignore[arg-type]
+    with pytest.raises(PrioctlError, match="'force'"):
+        record(out, seconds=0.1, primitives=["move"], append=True, force=True, progress=False)
+    assert out.read_bytes() == before
+
+
+def test_exploration_and_variant_draws_are_distinct_streams(demos_path: Path) -> None:
+    with load_demos(demos_path) as d:
+        seeds = d["hit"].variants["seed"]
+        assert seeds.shape[1] == 4 and np.all(seeds[:, 2] == 1)
+        k = d.preset.primitive_names.index("hit")
+        noise = np.random.default_rng([3, k, 0]).random(4)
+        first = np.random.default_rng(seeds[0].tolist()).random(4)
+        assert not np.allclose(noise, first)

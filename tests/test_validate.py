@@ -101,7 +101,7 @@ def write_demos(path: Path) -> Path:
             var.create_dataset("duration", data=np.full(V, 0.03)).attrs["unit"] = "s"
             for name in ("y0", "g", "gd", "yd0"):
                 var.create_dataset(name, data=rng.normal(size=(V, len(comps))))
-            var.create_dataset("seed", data=np.zeros((V, 3), dtype=np.int64))
+            var.create_dataset("seed", data=np.zeros((V, 4), dtype=np.int64))
     return path
 
 

@@ -161,9 +161,15 @@ def _write_recording(parent: h5py.Group, rec: Recording) -> None:
 
 
 def check_append_target(
-    path: Path, preset: Preset, names: tuple[str, ...], overwrite: bool
+    path: Path,
+    preset: Preset,
+    names: tuple[str, ...],
+    overwrite: bool,
+    teacher: TeacherSettings | None = None,
 ) -> None:
-    """Raise unless ``path`` is a demos file of the same robot that can take ``names``."""
+    """Raise unless ``path`` is a demos file of the same robot and teacher settings that can
+    take ``names`` (every primitive of a file shares one u₀, rate and metric, which the fit
+    reads from the file's ``/teacher``)."""
     from prioctl.robot import mjcf_sha256
 
     with open_demos_file(path) as f:
@@ -178,6 +184,36 @@ def check_append_target(
                 f"(robot_sha256 {have[:12]}…, this preset's is {want[:12]}…); "
                 "write a new file or use --force to replace it"
             )
+        if teacher is not None and "teacher" in f:
+            t = f["teacher"].attrs
+            have_t: dict[str, Any] = {
+                "metric": str(t.get("metric")),
+                "control_rate": float(t.get("control_rate", np.nan)),
+                "physics_timestep": float(t.get("physics_timestep", np.nan)),
+                "q0": np.asarray(t.get("q0")),
+                "kp_null": np.asarray(t.get("kp_null")),
+                "kd_null": np.asarray(t.get("kd_null")),
+            }
+            want_t: dict[str, Any] = {
+                "metric": teacher.metric,
+                "control_rate": teacher.control_rate,
+                "physics_timestep": teacher.physics_timestep,
+                "q0": teacher.q0,
+                "kp_null": teacher.kp_null,
+                "kd_null": teacher.kd_null,
+            }
+            for key, want_v in want_t.items():
+                have_v = have_t[key]
+                same = (
+                    have_v == want_v
+                    if isinstance(want_v, str)
+                    else np.shape(have_v) == np.shape(want_v) and np.allclose(have_v, want_v)
+                )
+                if not same:
+                    raise DemosFileError(
+                        f"Cannot append to {path}: its teacher's {key} is {have_v}, this "
+                        f"recording's is {want_v}; record with the same settings or a new file"
+                    )
         present = sorted(set(f["primitives"].keys()) & set(names)) if "primitives" in f else []
     if present and not overwrite:
         raise DemosFileError(

@@ -187,7 +187,13 @@ def _fit_level(
     if cfg.model == "linear":
         from prioctl.laws.regression import WeightedRidge
 
-        est = WeightedRidge(lam=cfg.lam).fit(z, uhat, sample_weight=w)
+        # rwr: (ΦᵀŴΦ + λI)⁻¹ΦᵀŴÛ.  crkr: the primal of k(s)ᵀ(K + λ diag(c))⁻¹Û with K = ΦΦᵀ,
+        # by Woodbury (ΦᵀC⁻¹Φ + λI)⁻¹ΦᵀC⁻¹Û: weights 1/c (samples with c = 0 dominate).
+        sw = w
+        if cfg.regularizer == "crkr":
+            floor = 1e-12 * max(float(np.max(cost)), 1e-300)
+            sw = 1.0 / np.maximum(cost, floor)
+        est = WeightedRidge(lam=cfg.lam).fit(z, uhat, sample_weight=sw)
         theta = np.asarray(est.coef_, dtype=np.float64).T.copy()  # (d, nv)
         return Level(name, inputs, dims, mean, scale, theta=theta, info=info)
     from prioctl.laws.regression import WeightedKernelRidge
@@ -396,7 +402,11 @@ def _fit(
         raise UnknownNameError("metric", metric, METRICS)
     if alpha_mode not in ("relative", "absolute"):
         raise UnknownNameError("alpha mode", alpha_mode, ("relative", "absolute"))
-    if lam != "auto" and not (isinstance(lam, int | float) and np.isfinite(lam) and lam >= 0):
+
+    def _number(x: object) -> bool:
+        return isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+
+    if lam != "auto" and not (_number(lam) and np.isfinite(float(lam)) and float(lam) >= 0):
         raise InvalidParameterError("lam", owner, "a number ≥ 0 or 'auto'", lam)
     if alpha != "auto" and not (
         isinstance(alpha, int | float) and np.isfinite(alpha) and alpha > 0
@@ -404,9 +414,13 @@ def _fit(
         raise InvalidParameterError("alpha", owner, "a number > 0 or 'auto'", alpha)
     if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
         raise InvalidParameterError("bandwidth", owner, "a number > 0 or None", bandwidth)
-    if max_support is not None and max_support < 1:
+    if max_support is not None and not (
+        isinstance(max_support, int | np.integer)
+        and not isinstance(max_support, bool)
+        and max_support >= 1
+    ):
         raise InvalidParameterError("max_support", owner, "an integer ≥ 1 or None", max_support)
-    if folds < 2:
+    if not (isinstance(folds, int | np.integer) and not isinstance(folds, bool) and folds >= 2):
         raise InvalidParameterError("folds", owner, "an integer ≥ 2", folds)
     if validate:
         from prioctl.io.layout import InvalidFileError, load_layout, require_valid
@@ -434,10 +448,12 @@ def _fit(
             metric_weight=_metric_matrices(robot, q, metric) if robot is not None else None,
         )
     lam_values = (
-        [float(x) for x in (lam_grid or DEFAULT_LAM_GRID)] if lam == "auto" else [float(lam)]
+        _grid(lam_grid, DEFAULT_LAM_GRID, "lam_grid", positive=False)
+        if lam == "auto"
+        else [float(lam)]
     )
     alpha_values = (
-        [float(x) for x in (alpha_grid or DEFAULT_ALPHA_GRID)]
+        _grid(alpha_grid, DEFAULT_ALPHA_GRID, "alpha_grid", positive=True)
         if alpha == "auto"
         else [float(alpha)]
     )
@@ -509,6 +525,17 @@ def _fit(
     )
 
 
+def _grid(
+    values: Sequence[float] | None, default: Sequence[float], name: str, *, positive: bool
+) -> list[float]:
+    out = [float(x) for x in (default if values is None else list(values))]
+    ok = out and all(np.isfinite(x) and (x > 0 if positive else x >= 0) for x in out)
+    if not ok:
+        valid = "finite numbers > 0" if positive else "finite numbers ≥ 0"
+        raise InvalidParameterError(name, "fit_law", f"a non-empty list of {valid}", values)
+    return out
+
+
 def _cross_validate(
     data: dict[str, PrimitiveData],
     order: tuple[str, ...],
@@ -526,6 +553,13 @@ def _cross_validate(
             continue
         levels = _fit_levels(train, order, dims, cfg, single)
         errs.append(_composed_error(levels, test))
+    if len(errs) < folds:
+        warnings.warn(
+            f"only {len(errs)} of {folds} folds could be held out (a primitive has fewer than "
+            f"{folds} variants); record longer demonstrations or use fewer folds",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     if not errs:
         raise FitError(
             f"too few variants for {folds}-fold cross-validation; record longer or use fewer folds"

@@ -284,6 +284,10 @@ class PrioritizedLaw:
         """:meth:`control` with every primitive's ẍ stacked in ``self.primitives`` order
         (the fast path for a control loop that already holds them stacked)."""
         m, nv = self._m, self.nv
+        if np.shape(xdd) != (m,) or np.shape(q) != (nv,) or np.shape(qd) != (nv,):
+            raise ShapeMismatchError(
+                "xdd, q, qd", ((m,), (nv,), (nv,)), (np.shape(xdd), np.shape(q), np.shape(qd))
+            )
         v = self._v.copy()
         v[:m] = xdd
         v[m : m + nv] = qd
@@ -304,7 +308,9 @@ class PrioritizedLaw:
         for name, d in zip(self._names, self._dims, strict=True):
             if name not in XDD:
                 raise UnknownNameError("primitive", name, self._names, where="XDD")
-            a = np.asarray(XDD[name], dtype=np.float64).reshape(T, -1)
+            a = np.asarray(XDD[name], dtype=np.float64)
+            if a.ndim == 1 and d == 1:
+                a = a[:, None]
             if a.shape != (T, d):
                 raise ShapeMismatchError(f"XDD[{name!r}]", (T, d), a.shape)
             cols.append(a)
@@ -323,9 +329,19 @@ class PrioritizedLaw:
         """Each level's Δu_n for a batch (diagnostics), name → (T, nv)."""
         Q = np.asarray(Q, dtype=np.float64)
         QD = np.asarray(QD, dtype=np.float64)
+        T = Q.shape[0]
+        cols = {}
+        for name, d in self.primitives.items():
+            if name not in XDD:
+                raise UnknownNameError("primitive", name, self._names, where="XDD")
+            a = np.asarray(XDD[name], dtype=np.float64)
+            a = a[:, None] if a.ndim == 1 and d == 1 else a
+            if a.shape != (T, d):
+                raise ShapeMismatchError(f"XDD[{name!r}]", (T, d), a.shape)
+            cols[name] = a
         out = {}
         for lev in self.levels:
-            phi = lev.features([np.asarray(XDD[n]) for n in lev.inputs], QD, Q)
+            phi = lev.features([cols[n] for n in lev.inputs], QD, Q)
             out[lev.name] = lev.offset_batch(phi)
         return out
 

@@ -220,14 +220,28 @@ class BouncingEpisode:
             t = k * dt
             q, qd = sim.q, sim.qd
             st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+            if plan is not None and t >= plan.t_hit and not from_model:
+                # the hit is due: plan the next bounce from the model's outgoing ball
+                p, v = strat.after_hit(plan)
+                age = t - plan.t_hit
+                p = p + v * age
+                p[2] -= 0.5 * strat.g * age * age
+                v = v.copy()
+                v[2] -= strat.g * age
+                nxt = strat.plan(t, p, v)
+                if nxt is not None:
+                    plan = nxt
+                    from_model = True
+                    epoch = kf.restarts
+                    runner = self._start(st, plan, t)
             if k % cam_every == 0:
                 true_p, _ = sim.ball_state()
                 kf.update(t, true_p + noise_rng.normal(scale=ev.camera_noise, size=3))
                 fresh = (
                     kf.ready and kf.updates >= _SETTLED and (not from_model or kf.restarts > epoch)
                 )
-                if plan is not None and t >= plan.t_hit + 0.5 * (kf.restarts == epoch):
-                    plan = None  # the ball did not come back as planned: wait for the filter
+                if plan is not None and from_model and t >= plan.t_hit + 0.5:
+                    plan = None  # a model plan the filter never confirmed: wait for the filter
                 if plan is None and fresh:
                     p, v = kf.state(t)
                     plan = strat.plan(t, p, v)
@@ -244,20 +258,6 @@ class BouncingEpisode:
                         plan = new
                         g, gd = self._goals(plan)
                         runner.set_goal(g, gd, time_to_go=plan.t_hit - t)
-            if plan is not None and t >= plan.t_hit + 2 * dt and not from_model:
-                # the hit is due: plan the next bounce from the model's outgoing ball
-                p, v = strat.after_hit(plan)
-                age = t - plan.t_hit
-                p = p + v * age
-                p[2] -= 0.5 * strat.g * age * age
-                v = v.copy()
-                v[2] -= strat.g * age
-                nxt = strat.plan(t, p, v)
-                if nxt is not None:
-                    plan = nxt
-                    from_model = True
-                    epoch = kf.restarts
-                    runner = self._start(st, plan, t)
             xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
             u = controller(q, qd, xdd, st)
             res = sim.step(u, q, qd)
@@ -316,8 +316,16 @@ class LawController:
     """A learned law: u = law.control(q, q̇, ẍ), ẍ reordered from the preset's stack."""
 
     def __init__(self, law: Any, stack: TaskStack) -> None:
+        from prioctl.errors import ShapeMismatchError, UnknownNameError
+
         self.law = law
         names = [t.name for t in stack.tasks]
+        for n, d in law.primitives.items():
+            if n not in names:
+                raise UnknownNameError("primitive", n, names, where="the evaluation preset")
+            task = stack.tasks[names.index(n)]
+            if task.dim != d:
+                raise ShapeMismatchError(f"task of primitive {n!r} in the preset", d, task.dim)
         self.index = np.concatenate(
             [
                 np.arange(stack.slices[names.index(n)].start, stack.slices[names.index(n)].stop)
@@ -342,7 +350,7 @@ class OracleController:
         self.stack = stack
         self.teacher = PrioritizedTeacher(metric)  # type: ignore[arg-type]
         self.names = [t.name for t in stack.tasks]
-        self.robot: Robot | None = None
+        self.robot: Robot | None = preset.robot() if self.teacher.needs_mass else None
 
     def __call__(
         self, q: FloatArray, qd: FloatArray, xdd: FloatArray, tasks: TaskState
