@@ -26,7 +26,9 @@ DIMS = {"hit": 1, "move": 2, "orient": 2}
 NV = 7
 
 
-def _law(kind: str, n_support: int, rng: np.random.Generator) -> PrioritizedLaw:
+def _law(
+    kind: str, n_support: int, rng: np.random.Generator, kernel_dtype: object = np.float32
+) -> PrioritizedLaw:
     levels = []
     for name, m in DIMS.items():
         d = m + 2 * NV + 1
@@ -80,6 +82,7 @@ def main() -> None:
     xdd = {n: rng.normal(size=m) for n, m in DIMS.items()}
     lin = _law("linear", 0, rng)
     ker = _law("kernel", args.support, rng)
+    ker64 = _law("kernel", args.support, np.random.default_rng(1), kernel_dtype=np.float64)
     v = rng.normal(size=lin._theta.shape[0])
     theta = lin._theta
     sup = ker.levels[0].support
@@ -91,6 +94,11 @@ def main() -> None:
             f"kernel law control(), 3 x {args.support} support",
             _time(lambda: ker.control(q, qd, xdd), max(2000, args.calls // 10)),
             250.0,
+        ),
+        (
+            "  same law, RBF part in float64",
+            _time(lambda: ker64.control(q, qd, xdd), max(2000, args.calls // 10)),
+            None,
         ),
         (
             "  anchor: support @ z (one level)",
@@ -107,7 +115,8 @@ def main() -> None:
     names = [r[0] for r in rows]
     print(
         f"ratio linear / anchor: {med[names[0]] / med[names[1]]:.1f};  "
-        f"kernel / (3 x anchor): {med[names[2]] / (3 * med[names[3]]):.2f}"
+        f"kernel / (3 x anchor): {med[names[2]] / (3 * med[names[4]]):.2f};  "
+        f"float64 / float32 kernel: {med[names[3]] / med[names[2]]:.2f}"
     )
 
 
