@@ -57,6 +57,7 @@ def _law(
         kp=np.full(NV, 25.0),
         kd=np.full(NV, 10.0),
         robot_sha256="0" * 64,
+        kernel_dtype=kernel_dtype,
     )
 
 
@@ -96,7 +97,7 @@ def main() -> None:
             250.0,
         ),
         (
-            "  same law, RBF part in float64",
+            "  same law, RBF part in float64 (option)",
             _time(lambda: ker64.control(q, qd, xdd), max(2000, args.calls // 10)),
             None,
         ),

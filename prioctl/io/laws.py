@@ -115,8 +115,9 @@ def load_law(
         robot_sha256: when given, the law must have been fitted for this robot.
         allow_robot_mismatch: accept a law of another robot anyway.
         validate: check the file against its layout first.
-        kernel_dtype: precision of the RBF part of ``control()`` (float32: fast, relative
-            error ~1e-6; ``control_batch`` is always float64).
+        kernel_dtype: precision of the RBF part of ``control()`` (float32 by default:
+            half the memory read per call, relative error ~1e-6; ``control_batch`` is always
+            float64).
 
     Raises:
         LawFileError: a file that is missing, not HDF5, of another format or a newer version,

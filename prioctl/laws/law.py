@@ -107,8 +107,9 @@ class _KernelPlan:
     the linear part Σ_i (s_i·z) α_i = zᵀ(Sᵀα) is one small (d, nv) product, exact; the RBF
     part Σ_i exp(e_i) α_i with e_i = −‖s_i‖²/2b² + s_i·z/b² − ‖z‖²/2b² ≤ 0 is one
     matrix-vector product, two shifts and one exp over the n support points, computed in
-    ``kernel_dtype`` (float32 by default: about 3× faster than float64 for 15 000 points,
-    relative error ~1e-6).  ``control_batch`` always computes in float64.
+    ``kernel_dtype``: float32 by default, which halves the memory read per call (about 2×
+    faster for 15 000 support points, ``benchmarks/bench_control_latency.py``) at a relative
+    error of ~1e-6; float64 on request.  ``control_batch`` always computes in float64.
     """
 
     level: Level
