@@ -375,3 +375,17 @@ def test_control_batch_refuses_transposed_inputs(demos: Path, heldout: Path) -> 
         law.control_batch(q, qd, bad)
     with pytest.raises(ShapeMismatchError):
         law.control_vector(q[0], qd[0], np.zeros(3))
+
+
+def test_kernel_control_far_outside_the_data_matches_the_batch_path(demos: Path) -> None:
+    """control() factors exp(−‖z‖²/2b²) out of the RBF sum near the data and subtracts it
+    first far away; both branches agree with the float64 batch path."""
+    law = fit_law(demos, "hit,move", model="kernel", kernel="rbf", lam=1.0, max_support=200)
+    q0 = law.q0
+    xdd = {"hit": np.array([0.3]), "move": np.array([0.1, -0.2])}
+    for scale in (0.0, 0.5, 40.0):  # near, moderate, far (‖z‖²/2b² ≫ 30)
+        qd = np.full(7, scale)
+        ref = law.control_batch(q0[None], qd[None], {k: v[None] for k, v in xdd.items()})[0]
+        got = law.control(q0, qd, xdd)
+        assert np.all(np.isfinite(got))
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-6)

@@ -9,6 +9,7 @@ runs it in its own controller without MuJoCo, Pinocchio, scikit-learn or numba.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -115,8 +116,7 @@ class _KernelPlan:
     level: Level
     index: NDArray[np.intp]
     linear: FloatArray | None  # (d, nv) Sᵀα
-    scaled_support: NDArray[Any] | None  # (n, d) S / b²
-    shift: NDArray[Any] | None  # (n,) −‖s_i‖² / 2b²
+    augmented: NDArray[Any] | None  # (d + 1, n) [S / b², −‖s_i‖² / 2b²]ᵀ: rows stream
     dual_t: NDArray[Any] | None  # (nv, n) αᵀ
     half_inv_b2: float
 
@@ -127,12 +127,16 @@ class _KernelPlan:
         lin = s.T @ a if lev.kernel in ("linear", "linear+rbf") else None
         rbf = lev.kernel in ("rbf", "linear+rbf")
         inv_b2 = 1.0 / lev.bandwidth**2
+        aug = None
+        if rbf:
+            aug = np.empty((s.shape[1] + 1, s.shape[0]), dtype=dtype)
+            aug[:-1] = (s * inv_b2).T
+            aug[-1] = -0.5 * inv_b2 * np.einsum("ij,ij->i", s, s)
         return cls(
             level=lev,
             index=index,
             linear=lin,
-            scaled_support=np.ascontiguousarray(s * inv_b2, dtype=dtype) if rbf else None,
-            shift=(-0.5 * inv_b2 * np.einsum("ij,ij->i", s, s)).astype(dtype) if rbf else None,
+            augmented=aug,
             dual_t=np.ascontiguousarray(a.T, dtype=dtype) if rbf else None,
             half_inv_b2=0.5 * inv_b2,
         )
@@ -142,14 +146,20 @@ class _KernelPlan:
         lev = self.level
         z = (v[self.index] - lev.mean) / lev.scale
         out: FloatArray = z @ self.linear if self.linear is not None else np.zeros(self._nv())
-        if self.scaled_support is not None:
-            assert self.shift is not None and self.dual_t is not None
-            zt = z.astype(self.scaled_support.dtype)
-            e = self.scaled_support @ zt
-            e += self.shift
-            e -= self.half_inv_b2 * float(z @ z)
-            np.exp(e, out=e)
-            out = out + self.dual_t @ e
+        if self.augmented is not None:
+            assert self.dual_t is not None
+            zt = np.empty(self.augmented.shape[0], dtype=self.augmented.dtype)
+            zt[:-1] = z
+            zt[-1] = 1.0
+            e = zt @ self.augmented  # s_i·z/b² − ‖s_i‖²/2b², (n,)
+            zz = self.half_inv_b2 * float(z @ z)
+            if zz < 30.0:  # exp(e − zz) = exp(e) exp(−zz): e ≤ zz stays far from overflow
+                np.exp(e, out=e)
+                out = out + math.exp(-zz) * (self.dual_t @ e)
+            else:  # far outside the data: subtract first
+                e -= zz
+                np.exp(e, out=e)
+                out = out + self.dual_t @ e
         return out
 
     def _nv(self) -> int:
