@@ -194,22 +194,21 @@ class Evaluation:
         }
 
 
-def _preset_of(law_path: Path | None, preset: str | os.PathLike[str] | Preset | None) -> Preset:
-    from prioctl.preset import Preset, load_preset
+def _preset_of(
+    law: PrioritizedLaw | None, source: str, preset: str | os.PathLike[str] | Preset | None
+) -> Preset:
+    """The preset to evaluate on: the one given, else the law's embedded one, else bouncing."""
+    from prioctl.preset import Preset, load_preset, load_preset_text
 
     if isinstance(preset, Preset):
         return preset
     if preset is not None:
         return load_preset(preset)
-    if law_path is not None:
-        from prioctl.io.laws import load_law
-        from prioctl.preset import load_preset_text
-
-        law = load_law(law_path)
+    if law is not None:
         m = law.meta
         return load_preset_text(
             m["robot_preset"],
-            source=f"{law_path}:/robot/preset",
+            source=f"{source}:/robot/preset",
             mjcf_text=m["robot_mjcf"],
             scene_text=m["robot_scene"],
         )
@@ -258,35 +257,27 @@ def evaluate(
         raise InvalidParameterError("law", "evaluate", "a law, or oracle=True (not both)", law)
     import tempfile
 
+    from prioctl.io.laws import load_law
     from prioctl.laws.law import PrioritizedLaw
+    from prioctl.robot import mjcf_sha256
 
     tmpdir = None
+    law_obj: PrioritizedLaw | None = None
     if oracle:
         name = ORACLE
-        law_path = None
     elif isinstance(law, PrioritizedLaw):
         tmpdir = tempfile.TemporaryDirectory()
-        law_path = law.save(Path(tmpdir.name) / "law.h5")
-        name = str(law_path)
+        law_obj = law
+        name = str(law.save(Path(tmpdir.name) / "law.h5"))
     elif str(law) == NULLSPACE:
-        name, law_path = NULLSPACE, None
+        name = NULLSPACE
     else:
-        law_path = Path(str(law))
-        from prioctl.io.laws import load_law
-
-        load_law(law_path)  # fails early, in one line, on a bad file
-        name = str(law_path)
+        name = str(law)
+        law_obj = load_law(name)  # fails early, in one line, on a bad file
     try:
-        pre = _preset_of(law_path, preset)
-        if law_path is not None:
-            from prioctl.io.laws import load_law
-            from prioctl.robot import mjcf_sha256
-
-            load_law(
-                law_path,
-                robot_sha256=mjcf_sha256(pre.mjcf_text),
-                allow_robot_mismatch=allow_robot_mismatch,
-            )
+        pre = _preset_of(law_obj, name, preset)
+        if law_obj is not None:
+            law_obj.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
         cap_v = pre.evaluation.cap if cap is None else cap
         tasks = [
             EpisodeTask(
