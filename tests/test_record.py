@@ -359,3 +359,17 @@ def test_exploration_and_variant_draws_are_distinct_streams(demos_path: Path) ->
         noise = np.random.default_rng([3, k, 0]).random(4)
         first = np.random.default_rng(seeds[0].tolist()).random(4)
         assert not np.allclose(noise, first)
+
+
+def test_recorded_states_stay_in_the_well_conditioned_region(demos_path: Path) -> None:
+    """The same checks as for q₀ (posture_report), on every recorded sample."""
+    from prioctl.posture import posture_report
+
+    with load_demos(demos_path) as d:
+        robot = d.preset.robot()
+        tasks = [p.task for p in d.preset.primitives.values()]
+        for name in d.primitives:
+            for q in d[name].q:
+                rep = posture_report(robot, q, tasks)
+                assert rep.sigma_min > 0.15, (name, rep)
+                assert rep.limit_margin >= 0.4, (name, rep)
