@@ -172,8 +172,15 @@ def bench(args: argparse.Namespace) -> None:
             vals = [r["ours"] / r[key] for r in rows if r[key]]  # type: ignore[operator]
             if vals:
                 ratios.setdefault(f"{kernel} ours/{key}", []).extend(vals)
-        med = {k: statistics.median([r[k] for r in rows if r[k]]) for k in rows[0] if k != "level"}
-        print(f"{kernel:10s} medians: " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
+        med = {
+            k: statistics.median(vals) if (vals := [r[k] for r in rows if r[k]]) else None
+            for k in rows[0]
+            if k != "level"
+        }
+        print(
+            f"{kernel:10s} medians: "
+            + ", ".join(f"{k} {v:.1f}" if v is not None else f"{k} crashed" for k, v in med.items())
+        )
     print("ratios (median over levels; goals: ours/bare ≤ 1.3, ours/sklearn ≤ 0.7):")
     for key, vals in ratios.items():
         print(f"  {key:28s} {statistics.median(vals):.2f}  (levels: "
