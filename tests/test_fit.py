@@ -70,7 +70,7 @@ def test_woodbury_kernel_law_with_linear_kernel_equals_the_linear_law(
 def test_linear_level_equals_sklearn_ridge_with_sample_weight(demos: Path) -> None:
     from sklearn.linear_model import Ridge
 
-    law = fit_law(demos, "hit", lam=0.3, alpha=2.0)
+    law = fit_law(demos, "hit", lam=0.3, alpha=2.0, scaling="shared")
     phi, uhat, _ = _raw_level_data(demos, "hit")
     lev = law.levels[0]
     mean, std = phi.mean(0), phi.std(0)
@@ -91,7 +91,9 @@ def test_kernel_level_equals_sklearn_kernel_ridge_with_sample_weight(
 ) -> None:
     from sklearn.kernel_ridge import KernelRidge
 
-    law = fit_law(demos, "orient", model="kernel", kernel="rbf", bandwidth=2.0, lam=0.5)
+    law = fit_law(
+        demos, "orient", model="kernel", kernel="rbf", bandwidth=2.0, lam=0.5, scaling="shared"
+    )
     phi, uhat, _ = _raw_level_data(demos, "orient")
     lev = law.levels[0]
     cost = np.sum(uhat**2, axis=1)
@@ -104,12 +106,39 @@ def test_kernel_level_equals_sklearn_kernel_ridge_with_sample_weight(
     assert np.linalg.norm(ours - theirs) <= 1e-8 * np.linalg.norm(theirs)
 
 
+def _union_scaler(d, order, inputs, scaling):  # type: ignore[no-untyped-def]
+    """By hand: the scaler of a level with these inputs over the union of every primitive's
+    samples (mean, std; and C^(-1/2) of the standardized columns for 'whitened')."""
+    rows = np.concatenate(
+        [
+            np.concatenate(
+                [*(d[n].xdd[j] for j in inputs), d[n].qd, d[n].q, np.ones((len(d[n].t), 1))], axis=1
+            )
+            for n in order
+        ]
+    )
+    mu, sd = rows.mean(0), rows.std(0)
+    mu[-1], sd[-1] = 0.0, 1.0
+    white = np.eye(rows.shape[1])
+    if scaling == "whitened":
+        z = (rows - mu) / sd
+        c = np.cov(z[:, :-1], rowvar=False)
+        ev, vec = np.linalg.eigh(c)
+        white[:-1, :-1] = vec @ np.diag(ev**-0.5) @ vec.T
+    return mu, sd, white
+
+
+@pytest.mark.parametrize("scaling", ["per-level", "shared", "whitened"])
 def test_algorithm_1_matches_a_plain_loop_over_samples_and_levels(
-    demos: Path, robot: Robot
+    demos: Path, robot: Robot, scaling: str
 ) -> None:
-    """The paper's pseudo-code, literally: levels lowest first, offsets and weights per sample."""
+    """The paper's pseudo-code, literally: levels lowest first, offsets and weights per
+    sample; the features scaled on the level's own data (per-level) or on the union of every
+    primitive's data (shared: standardized; whitened: and decorrelated)."""
     lam, alpha = 0.7, 0.05
-    law = fit_law(demos, ORDER, lam=lam, alpha=alpha, alpha_mode="absolute", metric="inertia")
+    law = fit_law(
+        demos, ORDER, lam=lam, alpha=alpha, alpha_mode="absolute", metric="inertia", scaling=scaling
+    )
     with load_demos(demos) as d:
         order = ORDER.split(",")
         thetas: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # name → (θ, μ, σ)
@@ -128,18 +157,23 @@ def test_algorithm_1_matches_a_plain_loop_over_samples_and_levels(
                 rows_u.append(u_hat)
                 rows_phi.append(np.concatenate([p.xdd[i][t], qd, q, [1.0]]))
             phi = np.array(rows_phi)
-            mu, sd = phi.mean(0), phi.std(0)
-            mu[-1], sd[-1] = 0.0, 1.0
-            big_phi = (phi - mu) / sd
+            if scaling == "per-level":
+                mu, sd = phi.mean(0), phi.std(0)
+                mu[-1], sd[-1] = 0.0, 1.0
+                white = np.eye(phi.shape[1])
+            else:
+                mu, sd, white = _union_scaler(d, order, [i], scaling)
+            big_phi = ((phi - mu) / sd) @ white
             w_mat = np.diag(rows_w)
             theta = np.linalg.solve(
                 big_phi.T @ w_mat @ big_phi + lam * np.eye(big_phi.shape[1]),
                 big_phi.T @ w_mat @ np.array(rows_u),
             )
-            thetas[i] = (theta, mu, sd)
+            thetas[i] = (white @ theta, mu, sd)  # for standardized features
     for lev in law.levels:
         theta, mu, sd = thetas[lev.name]
         np.testing.assert_allclose(lev.mean, mu, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(lev.scale, sd, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(lev.theta, theta, rtol=1e-7, atol=1e-9 * np.abs(theta).max())
 
 
@@ -234,8 +268,8 @@ def test_robot_mismatch_at_control_time_and_future_versions(demos: Path, tmp_pat
         load_law(path, robot_sha256="0" * 64)
     load_law(path, robot_sha256="0" * 64, allow_robot_mismatch=True)
     with h5py.File(path, "r+") as f:
-        f.attrs["prioctl_format"] = "law/2"
-    with pytest.raises(LawFileError, match=r"'law/2' is newer"):
+        f.attrs["prioctl_format"] = "law/3"
+    with pytest.raises(LawFileError, match=r"'law/3' is newer"):
         load_law(path)
 
 
@@ -341,14 +375,16 @@ def test_fit_cli_writes_a_law_and_reports_the_selection(demos: Path, tmp_path: P
 def test_linear_crkr_is_the_primal_of_the_cost_regularized_dual(demos: Path) -> None:
     """θ from (ΦᵀC⁻¹Φ + λI)⁻¹ΦᵀC⁻¹Û predicts like the dual k(s)ᵀ(K + λ diag(c))⁻¹Û."""
     lam = 2.0
-    law = fit_law(demos, "hit", lam=lam, regularizer="crkr")
+    law = fit_law(demos, "hit", lam=lam, regularizer="crkr", scaling="shared")
     phi, uhat, _ = _raw_level_data(demos, "hit")
     lev = law.levels[0]
     z = (phi - lev.mean) / lev.scale
     cost = np.sum(uhat**2, axis=1)
     dual = np.linalg.solve(z @ z.T + lam * np.diag(cost), uhat)
     np.testing.assert_allclose(z @ lev.theta, z @ (z.T @ dual), rtol=1e-6, atol=1e-8)
-    assert not np.allclose(lev.theta, fit_law(demos, "hit", lam=lam).levels[0].theta)
+    assert not np.allclose(
+        lev.theta, fit_law(demos, "hit", lam=lam, scaling="shared").levels[0].theta
+    )
 
 
 def test_grids_and_counts_are_validated(demos: Path) -> None:

@@ -1,9 +1,16 @@
-"""Law files, format ``law/1`` (layout: ``schemas/law-1.schema.json``).
+"""Law files, format ``law/2`` (layout: ``schemas/law-2.schema.json``); ``law/1`` is read.
 
 Everything needed to reproduce the commands is stored as arrays and attributes: the
 order, each level's θ or dual coefficients with its support features, kernel and scaler,
-the null-space gains and q₀, the hyperparameters and how they were chosen, and the
-embedded robot, scene and preset with their hashes.  Reading needs numpy and h5py only.
+the null-space gains and q₀, the hyperparameters and how they were chosen, the held-out
+task-space diagnostics, and the embedded robot, scene and preset with their hashes.
+Reading needs numpy and h5py only.
+
+``law/2`` adds to ``law/1``: ``/law@scaling`` (the feature scaling; every level still
+stores its own scaler, so the commands are computed alike), ``/law@rule`` and
+``/law@folds``, the optional ``/diagnostics`` group and the per-rule grids of
+``/selection``.  A ``law/1`` file (prioctl 0.1, per-level scaling) loads unchanged, with
+``meta["scaling"] = "per-level"`` and no diagnostics.
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ from prioctl.errors import PrioctlError
 if TYPE_CHECKING:
     from prioctl.laws.law import PrioritizedLaw
 
-FORMAT = "law/1"
+FORMAT = "law/2"
+READS = ("law/1", "law/2")
 
 
 class LawFileError(PrioctlError):
@@ -63,10 +71,15 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
         g.attrs["primitive_dims"] = np.asarray(list(law.primitives.values()), dtype=np.int64)
         for key in ("model", "kernel", "regularizer", "metric", "alpha_mode", "lam_rule"):
             g.attrs[key] = str(meta.get(key, ""))
+        g.attrs["scaling"] = str(meta.get("scaling", "whitened"))
+        g.attrs["rule"] = str(meta.get("rule", "task"))
+        g.attrs["folds"] = np.int64(meta.get("folds", 5))
         g.attrs["single"] = np.bool_(meta.get("single", False))
         g.attrs["lam"] = np.float64(meta.get("lam", np.nan))
         g.attrs["alpha"] = np.float64(meta.get("alpha", np.nan))
-        g.attrs["feature_layout"] = "[xdd of the level's inputs..., qd, q, 1], standardized"
+        g.attrs["feature_layout"] = (
+            "[xdd of the level's inputs..., qd, q, 1], scaled by the level's scaler_mean/scale"
+        )
         n = f.create_group("nullspace")
         n.attrs["q0"] = law.q0
         n.attrs["kp"] = law.kp
@@ -84,11 +97,16 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
                 lg.attrs[f"info_{key}"] = _attr_value(val)
             lg.create_dataset("scaler_mean", data=level.mean)
             lg.create_dataset("scaler_scale", data=level.scale)
+            if level.whitening is not None:
+                lg.create_dataset("scaler_whitening", data=level.whitening)
             if level.theta is not None:
                 lg.create_dataset("theta", data=level.theta)
             else:
                 lg.create_dataset("support", data=level.support)
                 lg.create_dataset("dual_coef", data=level.dual_coef)
+        diag = meta.get("diagnostics")
+        if diag is not None:
+            _write_diagnostics(f.create_group("diagnostics"), diag, int(meta.get("folds", 5)))
         sel = meta.get("selection")
         if sel:
             s = f.create_group("selection")
@@ -98,6 +116,34 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
                 else:
                     s.create_dataset(key, data=np.asarray(val, dtype=np.float64))
     return final
+
+
+def _write_diagnostics(g: Any, diag: Any, folds: int) -> None:
+    import h5py
+
+    g.attrs.create("primitives", data=list(diag.primitives), dtype=h5py.string_dtype())
+    g.attrs["folds"] = np.int64(folds)
+    g.attrs["task_error_mean"] = np.float64(diag.mean)
+    g.attrs["task_error_priority_weighted"] = np.float64(diag.priority_weighted)
+    g.attrs["joint_error_mean"] = np.float64(diag.joint_mean)
+    g.create_dataset("task_error", data=np.asarray(diag.relative, dtype=np.float64))
+    g.create_dataset("task_error_absolute", data=np.asarray(diag.absolute, dtype=np.float64))
+    g.create_dataset("xdd_rms", data=np.asarray(diag.xdd_rms, dtype=np.float64))
+    g.create_dataset("joint_error", data=np.asarray(diag.joint, dtype=np.float64))
+    g.create_dataset("samples", data=np.asarray(diag.samples, dtype=np.int64))
+
+
+def _read_diagnostics(g: Any) -> Any:
+    from prioctl.laws.diagnostics import TaskSpaceErrors
+
+    return TaskSpaceErrors(
+        primitives=tuple(str(_plain(x)) for x in g.attrs["primitives"]),
+        relative=g["task_error"][()],
+        absolute=g["task_error_absolute"][()],
+        xdd_rms=g["xdd_rms"][()],
+        joint=g["joint_error"][()],
+        samples=g["samples"][()],
+    )
 
 
 def load_law(
@@ -111,7 +157,7 @@ def load_law(
     """Load a law file.
 
     Args:
-        path: the ``law/1`` file.
+        path: a ``law/2`` (or ``law/1``) file.
         robot_sha256: when given, the law must have been fitted for this robot.
         allow_robot_mismatch: accept a law of another robot anyway.
         validate: check the file against its layout first.
@@ -131,18 +177,19 @@ def load_law(
     p = Path(path)
     f = _open(p)
     with f:
-        fmt = f.attrs.get("prioctl_format")
-        if fmt != FORMAT:
+        fmt = _plain(f.attrs.get("prioctl_format"))
+        if fmt not in READS:
             if isinstance(fmt, str) and fmt.startswith("law/"):
                 raise LawFileError(
-                    f"{p}: format {fmt!r} is newer than this prioctl, which reads {FORMAT!r}"
+                    f"{p}: format {fmt!r} is newer than this prioctl, which reads "
+                    f"{', '.join(repr(x) for x in READS)}; upgrade prioctl"
                 )
             raise LawFileError(f"{p}: not a law file (prioctl_format {fmt!r})")
         if validate:
             from prioctl.io.layout import InvalidFileError, load_layout, require_valid
 
             try:
-                require_valid(f, load_layout(FORMAT), where=str(p))
+                require_valid(f, load_layout(fmt), where=str(p))
             except InvalidFileError as exc:
                 raise LawFileError(str(exc)) from None
         try:
@@ -170,12 +217,22 @@ def load_law(
                             kernel=kernel if kernel != "none" else "linear",
                             bandwidth=float(lg.attrs["bandwidth"]),
                             info=info,
+                            whitening=(
+                                lg["scaler_whitening"][()] if "scaler_whitening" in lg else None
+                            ),
                         ),
                     )
                 )
             levels = [lv for _, lv in sorted(ranked, key=lambda pair: pair[0])]
             nul = f["nullspace"]
             meta: dict[str, Any] = {k: _plain(v) for k, v in g.attrs.items()}
+            meta["format"] = fmt
+            if fmt == "law/1":  # prioctl 0.1: per-level scaling, the joint-space rule
+                meta["scaling"] = "per-level"
+                meta["rule"] = "joint"
+            meta["diagnostics"] = (
+                _read_diagnostics(f["diagnostics"]) if "diagnostics" in f else None
+            )
             for key in ("created_utc", "demos_sha256", "preset_name"):
                 meta[key] = _plain(f.attrs.get(key, ""))
             for key in ("mjcf", "scene", "preset"):

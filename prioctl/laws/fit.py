@@ -15,14 +15,17 @@ is primitive j's desired acceleration recorded on those samples).  The kernel fo
 W_U = diag(ûᵀNû) (CrKR, Eq. kernel).  The single model is one such regression on the union
 of all primitives' data with φ = [ẍ_1, …, ẍ_N, q̇, q, 1], no hierarchy.
 
-Features are standardized per level (the scaler is stored in the law) so that λ means the
-same for every level; as λ → 0 the fit is plain weighted least squares whatever the scaling.
-α is absolute, or relative to the data: α = α_rel / mean(ûᵀNû) per level.
+Features are scaled before λ acts on them (:data:`~prioctl.laws.settings.SCALINGS`): by
+default one scaler for every level, from the union of all primitives' demonstrations, so a
+column that barely moves in one primitive's data is not blown up (DESIGN.md §3).  α is
+absolute, or relative to the data: α = α_rel / mean(ûᵀNû) per level.
 
-``lam="auto"`` (and ``alpha="auto"``) choose by one rule, applied alike to every law: the
-composed law's error on held-out demonstrations of *all* primitives, k-fold over the
-recorded variants, on a log grid.  Every level is evaluated on every state at execution,
-so how far it extrapolates to the other primitives' states decides the result.
+Every fit also measures itself on held-out data: k-fold over the recorded variants, the
+composed law's task-space error (:mod:`prioctl.laws.diagnostics`) for every primitive's
+data and every task, and its joint-space error; the law keeps them (``meta["diagnostics"]``,
+the file's ``/diagnostics``).  ``lam="auto"`` / ``alpha="auto"`` choose the grid point that
+minimizes one of these held-out numbers (the rule, :data:`~prioctl.laws.settings.RULES`),
+the same rule for every law compared.
 """
 
 from __future__ import annotations
@@ -33,12 +36,14 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
-from prioctl.laws.law import KERNELS, Level, PrioritizedLaw
+from prioctl.laws.diagnostics import TaskSpaceErrors, errors_from_sums, task_kinematics
+from prioctl.laws.law import Level, PrioritizedLaw
+from prioctl.laws.settings import RULE_TEXT, FitSettings
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -47,12 +52,27 @@ if TYPE_CHECKING:
 
     FloatArray = NDArray[np.float64]
 
-METRICS = ("identity", "inertia", "inverse-inertia")
-REGULARIZERS = ("rwr", "crkr")
-MODELS = ("linear", "kernel")
-DEFAULT_LAM_GRID = tuple(10.0 ** np.arange(-6, 5))  # 1e-6 … 1e4
-DEFAULT_ALPHA_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)  # relative α
-LAM_RULE = "composed-law relative error of u - u0 on held-out variants of every primitive"
+# kept for callers of prioctl 0.1 (the lists now live in prioctl.laws.settings)
+import itertools
+
+from prioctl.laws.settings import (
+    DEFAULT_ALPHA_GRID,
+    DEFAULT_LAM_GRID,
+    METRICS,
+    MODELS,
+    REGULARIZERS,
+)
+
+__all__ = [
+    "DEFAULT_ALPHA_GRID",
+    "DEFAULT_LAM_GRID",
+    "METRICS",
+    "MODELS",
+    "REGULARIZERS",
+    "FitError",
+    "FitSettings",
+    "fit_law",
+]
 
 
 class FitError(PrioctlError):
@@ -61,32 +81,69 @@ class FitError(PrioctlError):
 
 @dataclass(frozen=True)
 class PrimitiveData:
-    """One primitive's samples, as the fit needs them (all in memory)."""
+    """One primitive's samples, as the fit needs them (all in memory).
+
+    ``V`` stacks v = [ẍ_1 … ẍ_P, q̇, q, 1] (the law's primitives in order, as
+    :class:`~prioctl.laws.law.PrioritizedLaw` stacks its input), so a level's features are a
+    column selection of it.  ``jac``/``drift`` are the law's tasks' J (T, M, nv) and J̇q̇
+    (T, M) at every sample (for the task-space errors).
+    """
 
     name: str
-    q: FloatArray  # (T, nv)
-    qd: FloatArray
-    u: FloatArray
-    u0: FloatArray
-    xdd: dict[str, FloatArray]  # every traced primitive's desired ẍ on these samples
+    V: FloatArray  # (T, M + 2 nv + 1)
+    target: FloatArray  # (T, nv) u − u₀
+    u0: FloatArray  # (T, nv)
     variant: NDArray[np.int64]  # (T,)
     metric_weight: FloatArray | None  # (T, nv, nv) N per sample, None for identity
+    jac: FloatArray  # (T, M, nv)
+    drift: FloatArray  # (T, M)
 
     def subset(self, mask: NDArray[np.bool_]) -> PrimitiveData:
         return PrimitiveData(
             name=self.name,
-            q=self.q[mask],
-            qd=self.qd[mask],
-            u=self.u[mask],
+            V=self.V[mask],
+            target=self.target[mask],
             u0=self.u0[mask],
-            xdd={k: v[mask] for k, v in self.xdd.items()},
             variant=self.variant[mask],
             metric_weight=None if self.metric_weight is None else self.metric_weight[mask],
+            jac=self.jac[mask],
+            drift=self.drift[mask],
         )
 
     @property
     def n(self) -> int:
-        return int(self.q.shape[0])
+        return int(self.V.shape[0])
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """What every fit of one set of demonstrations and one order shares."""
+
+    order: tuple[str, ...]  # highest priority first
+    dims: dict[str, int]  # the law's primitives (order) → task dimension
+    data: dict[str, PrimitiveData]
+    xdd_rms: FloatArray  # (P,) RMS of ẍ_j over primitive j's own samples
+    nv: int
+
+    @property
+    def m(self) -> int:
+        return int(sum(self.dims.values()))
+
+    def index(self, inputs: Sequence[str]) -> NDArray[np.intp]:
+        """Columns of V holding the features [ẍ_inputs…, q̇, q, 1] of a level."""
+        offsets = np.cumsum((0, *self.dims.values()))
+        names = list(self.dims)
+        parts = [
+            np.arange(offsets[names.index(n)], offsets[names.index(n)] + self.dims[n])
+            for n in inputs
+        ]
+        parts.append(np.arange(self.m, self.m + 2 * self.nv + 1))
+        return np.concatenate(parts)
+
+    @property
+    def slices(self) -> list[slice]:
+        b = np.cumsum((0, *self.dims.values()))
+        return [slice(int(x), int(y)) for x, y in itertools.pairwise(b)]
 
 
 def _metric_matrices(robot: Any, q: FloatArray, metric: str) -> FloatArray | None:
@@ -109,15 +166,11 @@ def _cost(uhat: FloatArray, n_mat: FloatArray | None) -> FloatArray:
     return out
 
 
-def _features(xdd: Sequence[FloatArray], qd: FloatArray, q: FloatArray) -> FloatArray:
-    return np.concatenate([*xdd, qd, q, np.ones((q.shape[0], 1))], axis=1)
-
-
-def _scaler(phi: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Column mean and standard deviation; the constant column (and any constant one) keeps
-    mean 0 and scale 1 so that it stays a bias."""
-    mean = phi.mean(axis=0)
-    scale = phi.std(axis=0)
+def _standardizer(rows: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Column mean and standard deviation; a constant column (the bias) keeps mean 0 and
+    scale 1 so that it stays a bias."""
+    mean = rows.mean(axis=0)
+    scale = rows.std(axis=0)
     flat = scale < 1e-12 * np.maximum(1.0, np.abs(mean))
     mean[flat] = 0.0
     scale[flat] = 1.0
@@ -125,34 +178,75 @@ def _scaler(phi: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 @dataclass(frozen=True)
-class _Settings:
-    model: str
-    kernel: str
-    bandwidth: float | None
-    regularizer: str
-    lam: float
-    alpha: float
-    alpha_mode: str
-    max_support: int | None
-    seed: int
+class _Scaler:
+    """z = ((φ − mean) / scale) @ whitening (whitening None: the identity)."""
+
+    mean: FloatArray
+    scale: FloatArray
+    whitening: FloatArray | None = None
+
+
+WHITENING_FLOOR = 1e-8
+"""Eigenvalues of the union's correlation matrix below this fraction of the largest are
+raised to it before C^(-1/2) is formed (a direction that no demonstration moves)."""
+
+
+def _whitening(rows: FloatArray) -> FloatArray:
+    """C^(-1/2) (symmetric, d × d) of the standardized rows' correlation matrix C; the
+    constant columns (the bias) are left alone."""
+    d = rows.shape[1]
+    keep = np.ptp(rows, axis=0) > 0
+    out = np.eye(d)
+    if keep.sum() == 0:
+        return out
+    c = np.atleast_2d(np.cov(rows[:, keep], rowvar=False))
+    ev, vec = np.linalg.eigh(c)
+    ev = np.maximum(ev, WHITENING_FLOOR * max(float(ev.max()), 1e-300))
+    out[np.ix_(keep, keep)] = (vec * ev**-0.5) @ vec.T
+    return out
+
+
+def _level_scalers(
+    problem: _Problem, data: dict[str, PrimitiveData], scaling: str
+) -> dict[tuple[str, ...], _Scaler] | None:
+    """Each level's scaler, from the union of all primitives' samples in ``data`` (None for
+    ``per-level``, where each level scales its own training features)."""
+    if scaling == "per-level":
+        return None
+    levels = [tuple(problem.dims)] if len(problem.dims) > 1 else []
+    levels += [(n,) for n in problem.order]
+    union = np.concatenate([d.V for d in data.values()])
+    out: dict[tuple[str, ...], _Scaler] = {}
+    for inputs in levels:
+        cols = union[:, problem.index(inputs)]
+        if scaling == "none":
+            out[inputs] = _Scaler(np.zeros(cols.shape[1]), np.ones(cols.shape[1]))
+            continue
+        mean, scale = _standardizer(cols)
+        white = _whitening((cols - mean) / scale) if scaling == "whitened" else None
+        out[inputs] = _Scaler(mean, scale, white)
+    return out
 
 
 def _fit_level(
+    problem: _Problem,
     name: str,
     inputs: tuple[str, ...],
-    dims: tuple[int, ...],
-    data: PrimitiveData | list[PrimitiveData],
-    lower: Sequence[Level],
-    cfg: _Settings,
+    parts: list[PrimitiveData],
+    lower: Sequence[tuple[Level, NDArray[np.intp]]],
+    cfg: FitSettings,
+    lam: float,
+    alpha: float,
+    scaler: _Scaler | None,
 ) -> Level:
     """One weighted regression of Algorithm 1 on one primitive's data (or the union)."""
-    parts = data if isinstance(data, list) else [data]
+    idx = problem.index(inputs)
     phis, uhats, costs = [], [], []
     for d in parts:
-        uhat = d.u - d.u0
-        for lev in lower:
-            uhat = uhat - lev.offset_batch(_features([d.xdd[n] for n in lev.inputs], d.qd, d.q))
-        phis.append(_features([d.xdd[n] for n in inputs], d.qd, d.q))
+        uhat = d.target.copy()
+        for lev, lidx in lower:
+            uhat -= lev.offset_batch(d.V[:, lidx])
+        phis.append(d.V[:, idx])
         uhats.append(uhat)
         costs.append(_cost(uhat, d.metric_weight))
     phi = np.concatenate(phis)
@@ -160,14 +254,12 @@ def _fit_level(
     cost = np.concatenate(costs)
     n, dim = phi.shape
     if n <= dim:
-        where = "the union of all primitives" if isinstance(data, list) else f"primitive {name!r}"
+        where = "the union of all primitives" if len(parts) > 1 else f"primitive {name!r}"
         raise FitError(
             f"{where} has {n} samples, fewer than its {dim} features; record longer demonstrations"
         )
     mean_cost = float(np.mean(cost))
-    alpha_used = (
-        cfg.alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else cfg.alpha
-    )
+    alpha_used = alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else alpha
     w = np.exp(-alpha_used * cost)
     if not np.any(w > 0):
         raise FitError(
@@ -175,11 +267,14 @@ def _fit_level(
             f" (alpha {alpha_used:g}); "
             "use a smaller --alpha or --alpha-mode relative"
         )
-    mean, scale = _scaler(phi)
-    z = (phi - mean) / scale
+    sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
+    z = (phi - sc.mean) / sc.scale
+    if sc.whitening is not None:
+        z = z @ sc.whitening
+    dims = tuple(problem.dims[n_] for n_ in inputs)
     info: dict[str, Any] = {
         "alpha_used": alpha_used,
-        "lam": cfg.lam,
+        "lam": lam,
         "n_samples": n,
         "mean_cost": mean_cost,
         "effective_samples": float(w.sum() ** 2 / np.sum(w * w)),
@@ -193,71 +288,157 @@ def _fit_level(
         if cfg.regularizer == "crkr":
             floor = 1e-12 * max(float(np.max(cost)), 1e-300)
             sw = 1.0 / np.maximum(cost, floor)
-        est = WeightedRidge(lam=cfg.lam).fit(z, uhat, sample_weight=sw)
-        theta = np.asarray(est.coef_, dtype=np.float64).T.copy()  # (d, nv)
-        return Level(name, inputs, dims, mean, scale, theta=theta, info=info)
+        est = WeightedRidge(lam=lam).fit(z, uhat, sample_weight=sw)
+        theta = np.asarray(est.coef_, dtype=np.float64).T.copy()  # (d, nv), for z
+        if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
+            theta = sc.whitening @ theta
+        return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
     from prioctl.laws.regression import WeightedKernelRidge
 
-    idx = np.arange(n)
+    sel = np.arange(n)
     if cfg.max_support is not None and n > cfg.max_support:
         rng = np.random.default_rng([cfg.seed, len(lower), n])
-        idx = np.sort(rng.choice(n, size=cfg.max_support, replace=False))
+        sel = np.sort(rng.choice(n, size=cfg.max_support, replace=False))
         info["n_support_subsampled_from"] = n
-    est = WeightedKernelRidge(
+    kest = WeightedKernelRidge(
         kernel=cfg.kernel,
         bandwidth=cfg.bandwidth,
-        lam=cfg.lam,
+        lam=lam,
         regularizer=cfg.regularizer,
         random_state=cfg.seed,
     )
-    kw: dict[str, Any] = {"sample_weight": w[idx]}
+    kw: dict[str, Any] = {"sample_weight": w[sel]}
     if cfg.regularizer == "crkr":
-        kw["sample_cost"] = cost[idx]
-    est.fit(z[idx], uhat[idx], **kw)
+        kw["sample_cost"] = cost[sel]
+    kest.fit(z[sel], uhat[sel], **kw)
     return Level(
         name,
         inputs,
         dims,
-        mean,
-        scale,
-        support=np.asarray(est.support_, dtype=np.float64),
-        dual_coef=np.asarray(est.dual_coef_, dtype=np.float64).reshape(len(est.support_), -1),
+        sc.mean,
+        sc.scale,
+        whitening=sc.whitening,
+        support=np.asarray(kest.support_, dtype=np.float64),
+        dual_coef=np.asarray(kest.dual_coef_, dtype=np.float64).reshape(len(kest.support_), -1),
         kernel=cfg.kernel,
-        bandwidth=float(est.bandwidth_),
+        bandwidth=float(kest.bandwidth_),
         info=info,
     )
 
 
 def _fit_levels(
+    problem: _Problem,
     data: dict[str, PrimitiveData],
-    order: tuple[str, ...],
-    dims: dict[str, int],
-    cfg: _Settings,
-    single: bool,
+    cfg: FitSettings,
+    lam: float,
+    alpha: float,
 ) -> list[Level]:
-    names = tuple(dims)
-    if single:
+    """Every level of the law (highest priority first) on ``data``."""
+    scalers = _level_scalers(problem, data, cfg.scaling)
+
+    def scaler(inputs: tuple[str, ...]) -> _Scaler | None:
+        return None if scalers is None else scalers[inputs]
+
+    if cfg.single:
+        names = tuple(problem.dims)
+        parts = [data[n] for n in problem.order]
+        return [_fit_level(problem, "single", names, parts, [], cfg, lam, alpha, scaler(names))]
+    fitted: list[tuple[Level, NDArray[np.intp]]] = []  # lowest priority first
+    for name in reversed(problem.order):
         lev = _fit_level(
-            "single", names, tuple(dims[n] for n in names), [data[n] for n in order], [], cfg
+            problem, name, (name,), [data[name]], fitted, cfg, lam, alpha, scaler((name,))
         )
-        return [lev]
-    fitted: list[Level] = []  # lowest priority first
-    for name in reversed(order):
-        fitted.append(_fit_level(name, (name,), (dims[name],), data[name], fitted, cfg))
-    return fitted[::-1]  # highest priority first
+        fitted.append((lev, problem.index(lev.inputs)))
+    return [lev for lev, _ in fitted[::-1]]
 
 
-def _composed_error(levels: Sequence[Level], data: dict[str, PrimitiveData]) -> float:
-    """Mean over primitives of ‖Δu_law − (u − u₀)‖_F / ‖u − u₀‖_F on the given samples."""
-    errs = []
-    for d in data.values():
-        target = d.u - d.u0
-        pred = np.zeros_like(target)
-        for lev in levels:
-            pred += lev.offset_batch(_features([d.xdd[n] for n in lev.inputs], d.qd, d.q))
-        scale = max(float(np.linalg.norm(target)), 1e-300)
-        errs.append(float(np.linalg.norm(pred - target)) / scale)
-    return float(np.mean(errs))
+def _offsets(problem: _Problem, levels: Sequence[Level], d: PrimitiveData) -> FloatArray:
+    """Σ_n Δu_n of the levels on a primitive's samples, (T, nv)."""
+    out = np.zeros_like(d.target)
+    for lev in levels:
+        out += lev.offset_batch(d.V[:, problem.index(lev.inputs)])
+    return out
+
+
+class _Sums:
+    """Summed squares of the held-out errors, accumulated over folds."""
+
+    def __init__(self, P: int) -> None:
+        self.task = np.zeros((P, P))
+        self.joint = np.zeros(P)
+        self.joint_ref = np.zeros(P)
+        self.samples = np.zeros(P, dtype=np.int64)
+
+    def add(
+        self, problem: _Problem, levels: Sequence[Level], test: dict[str, PrimitiveData]
+    ) -> None:
+        from prioctl.laws.diagnostics import task_residual_ms
+
+        m = problem.m
+        for i, name in enumerate(problem.order):
+            d = test[name]
+            if d.n == 0:
+                continue
+            du = _offsets(problem, levels, d)
+            self.joint[i] += float(np.sum((du - d.target) ** 2))
+            self.joint_ref[i] += float(np.sum(d.target**2))
+            self.task[i] += task_residual_ms(d.u0 + du, d.jac, d.drift, d.V[:, :m], problem.slices)
+            self.samples[i] += d.n
+
+    def errors(self, problem: _Problem) -> TaskSpaceErrors:
+        return errors_from_sums(
+            problem.order,
+            self.task,
+            list(problem.dims.values()),
+            self.samples.tolist(),
+            problem.xdd_rms,
+            self.joint,
+            self.joint_ref,
+        )
+
+
+def _held_out(problem: _Problem, cfg: FitSettings, lam: float, alpha: float) -> TaskSpaceErrors:
+    """Task- and joint-space errors of the composed law on held-out variants: k-fold over
+    the recorded variants (variant index mod k), each sample predicted by the law fitted
+    without its fold."""
+    k = cfg.folds
+    sums = _Sums(len(problem.order))
+    used = 0
+    for f in range(k):
+        train = {n: d.subset(d.variant % k != f) for n, d in problem.data.items()}
+        test = {n: d.subset(d.variant % k == f) for n, d in problem.data.items()}
+        if any(t.n == 0 for t in test.values()) or any(t.n == 0 for t in train.values()):
+            continue
+        sums.add(problem, _fit_levels(problem, train, cfg, lam, alpha), test)
+        used += 1
+    if used == 0:
+        raise FitError(
+            f"too few variants for {k}-fold cross-validation (every primitive needs ≥ {k}); "
+            "record longer demonstrations or use fewer --folds"
+        )
+    if used < k:
+        warnings.warn(
+            f"only {used} of {k} folds could be held out (a primitive has fewer than "
+            f"{k} variants); record longer demonstrations or use fewer folds",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+    return sums.errors(problem)
+
+
+def _pass_on(caught: Sequence[warnings.WarningMessage], *, quiet: bool) -> None:
+    """Re-issue recorded warnings, one per kind; ``quiet``: drop the numerical ones (the
+    SVD fallback of an ill-conditioned grid point is expected while λ is searched)."""
+    from prioctl.laws.cholesky import NumericalWarning
+
+    seen: set[tuple[type[Warning], str]] = set()
+    for w in caught:
+        if quiet and issubclass(w.category, NumericalWarning):
+            continue
+        key = (w.category, str(w.message).split(";")[0][:60])
+        if key not in seen:
+            seen.add(key)
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def _load(demos: str | os.PathLike[str] | Demos) -> tuple[Demos, bool]:
@@ -300,128 +481,79 @@ def _check_order(order: Sequence[str] | str | None, demos: Demos) -> tuple[str, 
     return seq
 
 
+def _problem(demos: Demos, seq: tuple[str, ...], metric: str) -> _Problem:
+    preset = demos.preset
+    dims = {n: preset.primitive(n).task.dim for n in seq}
+    tasks = [preset.primitive(n).task for n in seq]
+    robot = preset.robot()
+    data: dict[str, PrimitiveData] = {}
+    for n in seq:
+        p = demos[n]
+        q, qd = np.asarray(p.q, dtype=np.float64), np.asarray(p.qd, dtype=np.float64)
+        u0 = np.asarray(p.u0, dtype=np.float64)
+        V = np.concatenate(
+            [*(np.asarray(p.xdd[j], dtype=np.float64) for j in seq), qd, q, np.ones((len(q), 1))],
+            axis=1,
+        )
+        jac, drift = task_kinematics(robot, tasks, q, qd)
+        data[n] = PrimitiveData(
+            name=n,
+            V=V,
+            target=np.asarray(p.u, dtype=np.float64) - u0,
+            u0=u0,
+            variant=np.asarray(p.variant),
+            metric_weight=_metric_matrices(robot, q, metric),
+            jac=jac,
+            drift=drift,
+        )
+    offsets = np.cumsum((0, *dims.values()))
+    xdd_rms = np.array(
+        [
+            float(np.sqrt(np.mean(data[n].V[:, offsets[i] : offsets[i + 1]] ** 2)))
+            for i, n in enumerate(seq)
+        ]
+    )
+    return _Problem(order=seq, dims=dims, data=data, xdd_rms=xdd_rms, nv=robot.nv)
+
+
 def fit_law(
     demos: str | os.PathLike[str] | Demos,
     order: Sequence[str] | str | None = None,
+    settings: FitSettings | None = None,
     *,
-    model: Literal["linear", "kernel"] = "linear",
-    kernel: str = "rbf",
-    regularizer: Literal["rwr", "crkr"] = "rwr",
-    lam: float | Literal["auto"] = 1e-6,
-    alpha: float | Literal["auto"] = 1.0,
-    alpha_mode: Literal["relative", "absolute"] = "relative",
-    metric: Literal["identity", "inertia", "inverse-inertia"] = "identity",
-    single: bool = False,
-    bandwidth: float | None = None,
-    max_support: int | None = None,
-    folds: int = 5,
-    lam_grid: Sequence[float] | None = None,
-    alpha_grid: Sequence[float] | None = None,
-    seed: int = 0,
     validate: bool = True,
+    **overrides: Any,
 ) -> PrioritizedLaw:
     """Fit a prioritized control law (Algorithm 1) or the single-model baseline.
 
     Args:
         demos: a demonstrations file or an open :class:`~prioctl.io.demos.Demos`.
         order: primitives highest priority first, as a list or ``"hit,move,orient"``
-            (default: the preset's order).  Ignored by the single model except for its
-            data (the union of these primitives).
-        model: ``"linear"`` (φᵀθ) or ``"kernel"`` (Woodbury dual).
-        kernel: ``"rbf"``, ``"linear"`` or ``"linear+rbf"`` for the kernel model.
-        regularizer: ``"rwr"`` (K + λŴ⁻¹) or ``"crkr"`` (K + λ diag(ûᵀNû)).
-        lam: ridge λ ≥ 0, or ``"auto"``.
-        alpha: α > 0 of the weights exp(−α ûᵀNû), or ``"auto"``.
-        alpha_mode: α as given (``"absolute"``) or ``α / mean(ûᵀNû)`` per level.
-        metric: N: ``"identity"``, ``"inertia"`` (M(q)) or ``"inverse-inertia"``.
-        single: fit the single model of Table I instead of the hierarchy.
-        bandwidth: RBF bandwidth in standardized units (default: median heuristic).
-        max_support: kernel levels train on at most this many samples (seeded subsample).
-        folds: k of the k-fold over variants used by ``"auto"``.
-        lam_grid, alpha_grid: the grids searched by ``"auto"``.
-        seed: seed of every random choice (subsampling, bandwidth heuristic).
+            (default: the preset's order).  The single model uses the union of these
+            primitives' data (and the order for the ``task-priority`` rule only).
+        settings: every fit option (:class:`~prioctl.laws.settings.FitSettings`; default:
+            its defaults: linear, shared scaling, ``lam="auto"`` by the ``task`` rule).
         validate: check the demonstrations file against its layout first.
+        **overrides: fields of ``settings`` to change, e.g. ``lam=1.0, single=True``.
 
     Returns:
-        the fitted law; ``law.meta["selection"]`` holds the λ/α sweep when one ran.
+        the fitted law; ``law.meta["selection"]`` holds the λ/α sweep when one ran and
+        ``law.meta["diagnostics"]`` the held-out :class:`TaskSpaceErrors` of the chosen law.
     """
+    cfg = settings or FitSettings()
+    if overrides:
+        cfg = cfg.replace(**overrides)
     d, opened = _load(demos)
     try:
-        return _fit(
-            d,
-            order,
-            model=model,
-            kernel=kernel,
-            regularizer=regularizer,
-            lam=lam,
-            alpha=alpha,
-            alpha_mode=alpha_mode,
-            metric=metric,
-            single=single,
-            bandwidth=bandwidth,
-            max_support=max_support,
-            folds=folds,
-            lam_grid=lam_grid,
-            alpha_grid=alpha_grid,
-            seed=seed,
-            validate=validate,
-        )
+        return _fit(d, order, cfg, validate=validate)
     finally:
         if opened:
             d.close()
 
 
 def _fit(
-    demos: Demos,
-    order: Sequence[str] | str | None,
-    *,
-    model: str,
-    kernel: str,
-    regularizer: str,
-    lam: float | str,
-    alpha: float | str,
-    alpha_mode: str,
-    metric: str,
-    single: bool,
-    bandwidth: float | None,
-    max_support: int | None,
-    folds: int,
-    lam_grid: Sequence[float] | None,
-    alpha_grid: Sequence[float] | None,
-    seed: int,
-    validate: bool,
+    demos: Demos, order: Sequence[str] | str | None, cfg: FitSettings, *, validate: bool
 ) -> PrioritizedLaw:
-    owner = "fit_law"
-    if model not in MODELS:
-        raise UnknownNameError("model", model, MODELS)
-    if kernel not in KERNELS:
-        raise UnknownNameError("kernel", kernel, KERNELS)
-    if regularizer not in REGULARIZERS:
-        raise UnknownNameError("regularizer", regularizer, REGULARIZERS)
-    if metric not in METRICS:
-        raise UnknownNameError("metric", metric, METRICS)
-    if alpha_mode not in ("relative", "absolute"):
-        raise UnknownNameError("alpha mode", alpha_mode, ("relative", "absolute"))
-
-    def _number(x: object) -> bool:
-        return isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
-
-    if lam != "auto" and not (_number(lam) and np.isfinite(float(lam)) and float(lam) >= 0):
-        raise InvalidParameterError("lam", owner, "a number ≥ 0 or 'auto'", lam)
-    if alpha != "auto" and not (
-        isinstance(alpha, int | float) and np.isfinite(alpha) and alpha > 0
-    ):
-        raise InvalidParameterError("alpha", owner, "a number > 0 or 'auto'", alpha)
-    if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
-        raise InvalidParameterError("bandwidth", owner, "a number > 0 or None", bandwidth)
-    if max_support is not None and not (
-        isinstance(max_support, int | np.integer)
-        and not isinstance(max_support, bool)
-        and max_support >= 1
-    ):
-        raise InvalidParameterError("max_support", owner, "an integer ≥ 1 or None", max_support)
-    if not (isinstance(folds, int | np.integer) and not isinstance(folds, bool) and folds >= 2):
-        raise InvalidParameterError("folds", owner, "an integer ≥ 2", folds)
     if validate:
         from prioctl.io.layout import InvalidFileError, load_layout, require_valid
 
@@ -430,83 +562,63 @@ def _fit(
         except InvalidFileError as exc:
             raise FitError(str(exc)) from None
     seq = _check_order(order, demos)
-    preset = demos.preset
-    dims = {n: preset.primitive(n).task.dim for n in seq}
-    robot = preset.robot() if metric != "identity" else None
-    data: dict[str, PrimitiveData] = {}
-    for n in seq:
-        p = demos[n]
-        q = np.asarray(p.q)
-        data[n] = PrimitiveData(
-            name=n,
-            q=q,
-            qd=np.asarray(p.qd),
-            u=np.asarray(p.u),
-            u0=np.asarray(p.u0),
-            xdd={j: np.asarray(p.xdd[j]) for j in seq},
-            variant=np.asarray(p.variant),
-            metric_weight=_metric_matrices(robot, q, metric) if robot is not None else None,
-        )
-    lam_values = (
-        _grid(lam_grid, DEFAULT_LAM_GRID, "lam_grid", positive=False)
-        if lam == "auto"
-        else [float(lam)]
-    )
-    alpha_values = (
-        _grid(alpha_grid, DEFAULT_ALPHA_GRID, "alpha_grid", positive=True)
-        if alpha == "auto"
-        else [float(alpha)]
-    )
-    selection: dict[str, Any] = {}
-    if len(lam_values) > 1 or len(alpha_values) > 1:
-        errors = np.empty((len(alpha_values), len(lam_values)))
-        for ia, a in enumerate(alpha_values):
-            for il, lv in enumerate(lam_values):
-                cfg = _Settings(
-                    model, kernel, bandwidth, regularizer, lv, a, alpha_mode, max_support, seed
-                )
-                errors[ia, il] = _cross_validate(data, seq, dims, cfg, single, folds)
-        best_a, best_l = np.unravel_index(int(np.argmin(errors)), errors.shape)
-        chosen_lam, chosen_alpha = lam_values[int(best_l)], alpha_values[int(best_a)]
-        selection = {
-            "lam_grid": lam_values,
-            "alpha_grid": alpha_values,
-            "cv_error": errors,
-            "rule": f"{folds}-fold over variants: {LAM_RULE}",
-        }
-    else:
-        chosen_lam, chosen_alpha = lam_values[0], alpha_values[0]
-    cfg = _Settings(
-        model,
-        kernel,
-        bandwidth,
-        regularizer,
-        chosen_lam,
-        chosen_alpha,
-        alpha_mode,
-        max_support,
-        seed,
-    )
+    problem = _problem(demos, seq, cfg.metric)
+    lams, alphas = cfg.lam_candidates, cfg.alpha_candidates
+    searched = len(lams) > 1 or len(alphas) > 1
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        levels = _fit_levels(data, seq, dims, cfg, single)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    train_error = _composed_error(levels, data)
+        if searched:
+            grid = [[_held_out(problem, cfg, lv, a) for lv in lams] for a in alphas]
+            scores = np.array([[e.score(cfg.rule) for e in row] for row in grid])
+            best = np.where(np.isfinite(scores), scores, np.inf)
+            ia, il = np.unravel_index(int(np.argmin(best)), scores.shape)
+            lam, alpha = lams[int(il)], alphas[int(ia)]
+            diagnostics: TaskSpaceErrors | None = grid[int(ia)][int(il)]
+        else:
+            lam, alpha = lams[0], alphas[0]
+            try:
+                diagnostics = _held_out(problem, cfg, lam, alpha)
+            except FitError as exc:  # λ and α given: the law does not need the folds
+                warnings.warn(f"no held-out diagnostics: {exc}", RuntimeWarning, stacklevel=2)
+                diagnostics = None
+    # the grid's folds repeat each numerical warning many times: pass on one of each kind
+    _pass_on(caught, quiet=searched)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        levels = _fit_levels(problem, problem.data, cfg, lam, alpha)
+    _pass_on(caught, quiet=False)
+    selection: dict[str, Any] = {}
+    if searched:
+        selection = {
+            "lam_grid": list(lams),
+            "alpha_grid": list(alphas),
+            "cv_error": scores,
+            "task_error": np.array([[e.mean for e in row] for row in grid]),
+            "task_priority_error": np.array([[e.priority_weighted for e in row] for row in grid]),
+            "joint_error": np.array([[e.joint_mean for e in row] for row in grid]),
+            "rule": f"{cfg.folds}-fold over variants: {RULE_TEXT[cfg.rule]}",
+            "rule_name": cfg.rule,
+        }
+    train = _Sums(len(seq))
+    train.add(problem, levels, problem.data)
     meta: dict[str, Any] = {
-        "model": model,
-        "kernel": kernel if model == "kernel" else "",
-        "regularizer": regularizer,
-        "metric": metric,
-        "alpha_mode": alpha_mode,
-        "lam": chosen_lam,
-        "alpha": chosen_alpha,
-        "single": single,
+        "model": cfg.model,
+        "kernel": cfg.kernel if cfg.model == "kernel" else "",
+        "regularizer": cfg.regularizer,
+        "metric": cfg.metric,
+        "alpha_mode": cfg.alpha_mode,
+        "lam": lam,
+        "alpha": alpha,
+        "single": bool(cfg.single),
+        "scaling": cfg.scaling,
+        "rule": cfg.rule,
         "lam_rule": selection.get("rule", "given"),
-        "train_error": train_error,
+        "train_error": train.errors(problem).joint_mean,
+        "diagnostics": diagnostics,
+        "folds": cfg.folds,
         "created_utc": str(demos._f.attrs.get("created_utc", "")),
         "demos_sha256": _file_sha256(demos.path),
-        "preset_name": preset.name,
+        "preset_name": demos.preset.name,
         "robot_mjcf": demos.robot_mjcf,
         "robot_scene": demos.scene_mjcf,
         "robot_preset": demos.preset_text,
@@ -515,7 +627,7 @@ def _fit(
     }
     return PrioritizedLaw(
         order=seq,
-        primitives=dims,
+        primitives=problem.dims,
         levels=levels,
         q0=np.asarray(demos.teacher["q0"], dtype=np.float64),
         kp=np.asarray(demos.teacher["kp_null"], dtype=np.float64),
@@ -523,45 +635,3 @@ def _fit(
         robot_sha256=demos.robot_sha256,
         meta=meta,
     )
-
-
-def _grid(
-    values: Sequence[float] | None, default: Sequence[float], name: str, *, positive: bool
-) -> list[float]:
-    out = [float(x) for x in (default if values is None else list(values))]
-    ok = out and all(np.isfinite(x) and (x > 0 if positive else x >= 0) for x in out)
-    if not ok:
-        valid = "finite numbers > 0" if positive else "finite numbers ≥ 0"
-        raise InvalidParameterError(name, "fit_law", f"a non-empty list of {valid}", values)
-    return out
-
-
-def _cross_validate(
-    data: dict[str, PrimitiveData],
-    order: tuple[str, ...],
-    dims: dict[str, int],
-    cfg: _Settings,
-    single: bool,
-    folds: int,
-) -> float:
-    """Mean held-out composed-law error over k folds of the recorded variants."""
-    errs = []
-    for f in range(folds):
-        train = {n: d.subset(d.variant % folds != f) for n, d in data.items()}
-        test = {n: d.subset(d.variant % folds == f) for n, d in data.items()}
-        if any(t.n == 0 for t in test.values()) or any(t.n == 0 for t in train.values()):
-            continue
-        levels = _fit_levels(train, order, dims, cfg, single)
-        errs.append(_composed_error(levels, test))
-    if len(errs) < folds:
-        warnings.warn(
-            f"only {len(errs)} of {folds} folds could be held out (a primitive has fewer than "
-            f"{folds} variants); record longer demonstrations or use fewer folds",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-    if not errs:
-        raise FitError(
-            f"too few variants for {folds}-fold cross-validation; record longer or use fewer folds"
-        )
-    return float(np.mean(errs))

@@ -2,9 +2,10 @@
 
 Execution (the paper's Sect. III-B): u = u₀ + Σ_n Δu_n with the null-space control
 u₀ = −K_D q̇ − K_P (q − q₀) and each level's offset Δu_n = φ_n(s)ᵀθ_n (linear) or
-k_n(s)ᵀ α_n (kernel, the Woodbury dual), φ_n = [ẍ_n, q̇, q, 1] standardized with the
-level's stored scaler.  This module imports numpy only: other code loads a law file and
-runs it in its own controller without MuJoCo, Pinocchio, scikit-learn or numba.
+k_n(s)ᵀ α_n (kernel, the Woodbury dual), φ_n = [ẍ_n, q̇, q, 1] scaled with the level's
+stored scaler (standardized, and for kernel levels of a whitened law also whitened).
+This module imports numpy only: other code loads a law file and runs it in its own
+controller without MuJoCo, Pinocchio, scikit-learn or numba.
 """
 
 from __future__ import annotations
@@ -42,12 +43,15 @@ class Level:
         inputs: primitives whose desired accelerations enter φ, in order.
         input_dims: their task dimensions.
         mean, scale: the feature scaler, φ_std = (φ − mean) / scale, shape (d,).
-        theta: linear parameters (d, nv), for standardized features; or None.
-        support: kernel support features (standardized) (n, d); or None.
+        theta: linear parameters (d, nv), for standardized features φ_std; or None.
+        support: kernel support features (scaled: z = φ_std @ whitening) (n, d); or None.
         dual_coef: kernel dual coefficients (n, nv); or None.
         kernel: ``"linear"``, ``"rbf"`` or ``"linear+rbf"`` (kernel levels).
         bandwidth: RBF bandwidth in standardized units.
         info: fitting diagnostics kept in the file (α used, λ, samples, ...).
+        whitening: kernel levels of a law with ``scaling="whitened"``: the (d, d) matrix R
+            of z = φ_std R (C^(-1/2) of the demonstrations' correlation); None: z = φ_std.
+            (Linear levels fold R into θ.)
     """
 
     name: str
@@ -61,6 +65,7 @@ class Level:
     kernel: str = "linear"
     bandwidth: float = 1.0
     info: dict[str, Any] = field(default_factory=dict)
+    whitening: FloatArray | None = None
 
     @property
     def is_kernel(self) -> bool:
@@ -82,6 +87,8 @@ class Level:
             out: FloatArray = z @ self.theta
             return out
         assert self.support is not None and self.dual_coef is not None
+        if self.whitening is not None:
+            z = z @ self.whitening
         return kernel_matrix(self.kernel, self.bandwidth, z, self.support) @ self.dual_coef
 
 
@@ -125,6 +132,8 @@ class _KernelPlan:
         assert lev.support is not None and lev.dual_coef is not None
         s, a = lev.support, lev.dual_coef
         lin = s.T @ a if lev.kernel in ("linear", "linear+rbf") else None
+        if lin is not None and lev.whitening is not None:
+            lin = lev.whitening @ lin  # (z R) Sᵀα = z (R Sᵀα)
         rbf = lev.kernel in ("rbf", "linear+rbf")
         inv_b2 = 1.0 / lev.bandwidth**2
         aug = None
@@ -147,6 +156,8 @@ class _KernelPlan:
         z = (v[self.index] - lev.mean) / lev.scale
         out: FloatArray = z @ self.linear if self.linear is not None else np.zeros(self._nv())
         if self.augmented is not None:
+            if lev.whitening is not None:
+                z = z @ lev.whitening
             assert self.dual_t is not None
             zt = np.empty(self.augmented.shape[0], dtype=self.augmented.dtype)
             zt[:-1] = z
@@ -368,7 +379,7 @@ class PrioritizedLaw:
             )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the law to a ``law/1`` HDF5 file (atomically)."""
+        """Write the law to a ``law/2`` HDF5 file (atomically)."""
         from prioctl.io.laws import save_law
 
         return save_law(self, path)
