@@ -98,6 +98,7 @@ class EpisodeTask:
     cap: int
     allow_robot_mismatch: bool = False
     keep_trajectory: bool = False
+    level: str = "calm"
 
 
 _CACHE: dict[tuple[str, str], Any] = {}  # per worker process: episode machinery, controller
@@ -152,6 +153,7 @@ def run_episode_task(task: EpisodeTask) -> EpisodeResult:
         episode=task.episode,
         cap=task.cap,
         keep_trajectory=task.keep_trajectory,
+        level=ep.preset.evaluation.level(task.level),
     )
     return result
 
@@ -167,6 +169,7 @@ class Evaluation:
     seed: int
     cap: int
     episodes: list[EpisodeResult]
+    level: str = "calm"
 
     @property
     def mean(self) -> float:
@@ -176,22 +179,49 @@ class Evaluation:
     def std(self) -> float:
         return float(np.std(self.hits))
 
+    def interval(self, confidence: float = 0.95) -> tuple[float, float]:
+        """Confidence interval of the mean hits: the percentile bootstrap over episodes
+        (10 000 resamples from a fixed seed, so the same hits give the same interval).
+        Episodes are often bimodal (the cap or an early miss), which a normal interval
+        would misstate; the bootstrap stays inside [min, max] of the hits."""
+        return bootstrap_interval(self.hits, confidence)
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of ``prioctl eval --json``."""
         reasons: dict[str, int] = {}
         for r in self.end_reasons:
             reasons[r] = reasons.get(r, 0) + 1
+        lo, hi = self.interval()
         return {
             "controller": self.controller,
+            "level": self.level,
             "hits": list(self.hits),
             "mean": self.mean,
             "std": self.std,
+            "ci95": [lo, hi],
             "end_reasons": list(self.end_reasons),
             "end_reason_counts": reasons,
             "mean_apex_error": [None if np.isnan(x) else x for x in self.mean_apex_error],
             "seed": self.seed,
             "cap": self.cap,
         }
+
+
+def bootstrap_interval(
+    values: Sequence[float], confidence: float = 0.95, resamples: int = 10_000
+) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the mean of ``values`` (deterministic: a fixed
+    seed)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        return float("nan"), float("nan")
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    rng = np.random.default_rng(0)
+    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
+    a = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [a, 1.0 - a])
+    return float(lo), float(hi)
 
 
 def _preset_of(
@@ -228,6 +258,7 @@ def evaluate(
     allow_robot_mismatch: bool = False,
     keep_trajectories: bool = False,
     progress: bool | None = None,
+    level: str | None = None,
 ) -> Evaluation:
     """Score a law, or the analytic teacher (``oracle=True``), on ball bouncing.
 
@@ -244,6 +275,9 @@ def evaluate(
         allow_robot_mismatch: evaluate a law fitted on another robot anyway.
         keep_trajectories: keep each episode's trajectory in its result.
         progress: a progress bar over episodes (default: when stderr is a terminal).
+        level: the level of difficulty, a name the preset declares under
+            ``[eval.levels]`` (default: the preset's default, ``calm``).  Episode k of a
+            level is the same for every controller.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
         raise InvalidParameterError("episodes", "evaluate", "an integer > 0", episodes)
@@ -279,6 +313,8 @@ def evaluate(
         if law_obj is not None:
             law_obj.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
         cap_v = pre.evaluation.cap if cap is None else cap
+        # an unknown name fails here, listing the valid ones
+        lvl = pre.evaluation.level(level, where=f"the preset {pre.path} (--preset to use another)")
         tasks = [
             EpisodeTask(
                 controller=name,
@@ -291,6 +327,7 @@ def evaluate(
                 cap=cap_v,
                 allow_robot_mismatch=allow_robot_mismatch,
                 keep_trajectory=keep_trajectories,
+                level=lvl.name,
             )
             for k in range(episodes)
         ]
@@ -300,7 +337,7 @@ def evaluate(
         if show:
             from tqdm import tqdm
 
-            bar = tqdm(total=episodes, desc="eval", unit="episode", file=sys.stderr)
+            bar = tqdm(total=episodes, desc=f"eval {lvl.name}", unit="episode", file=sys.stderr)
         tick = bar.update if bar is not None else None
         ex = executor or (SerialExecutor(tick) if jobs == 1 else ProcessExecutor(jobs, tick))
         results = ex.map(run_episode_task, tasks)
@@ -318,6 +355,7 @@ def evaluate(
         seed=int(seed),
         cap=cap_v,
         episodes=results,
+        level=lvl.name,
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -92,6 +92,70 @@ class RecordDefaults:
 
 
 @dataclass(frozen=True)
+class DisturbanceLevel:
+    """A named level of difficulty of the evaluation (a ``[eval.levels.NAME]`` table).
+
+    Every field left out keeps the ``[eval]`` value or means "no such disturbance".  Each
+    per-hit disturbance is applied when the ball leaves the racket, to the simulated
+    outgoing velocity, through the strategy's frictionless impact model: the incoming
+    relative velocity is recovered with the nominal restitution and reflected again about a
+    tilted normal with a drawn restitution.
+
+    Attributes:
+        name: the level's name.
+        description: one line for ``--help`` and reports.
+        camera_noise: per-axis observation noise [m] (None: the ``[eval]`` value).
+        tilt: standard deviation of the per-hit tilt of the effective contact normal [rad]
+            (a random horizontal direction in the racket's plane).
+        restitution: per-hit restitution drawn uniformly from (low, high); None: the
+            simulation's own (≈ the ``[eval]`` restitution).
+        latency: age of every ball observation when it reaches the filter [s].
+        mass_error: the simulated robot's link masses off by a relative error drawn
+            uniformly from (low, high) with a random sign, per link and episode (None: exact).
+        inertia_error: the same for the links' rotational inertias.
+        damping: viscous joint damping of the simulated robot, as the deceleration it causes
+            per unit joint velocity [1/s]: joint k gets damping × M_kk(q₀) N m s/rad.
+        friction: Coulomb joint friction of the simulated robot, as the deceleration it
+            causes [rad/s²]: joint k gets friction × M_kk(q₀) N m.  (Stated in
+            accelerations so that a light wrist joint and a heavy shoulder joint are
+            disturbed alike.)
+        delay: actuation delay [control periods]: the torque computed at tick k acts at
+            tick k + delay.
+    """
+
+    name: str
+    description: str = ""
+    camera_noise: float | None = None
+    tilt: float = 0.0
+    restitution: tuple[float, float] | None = None
+    latency: float = 0.0
+    mass_error: tuple[float, float] | None = None
+    inertia_error: tuple[float, float] | None = None
+    damping: float = 0.0
+    friction: float = 0.0
+    delay: int = 0
+
+    @property
+    def per_hit(self) -> bool:
+        """Whether the level disturbs each hit."""
+        return self.tilt > 0 or self.restitution is not None
+
+    @property
+    def mismatch(self) -> bool:
+        """Whether the simulated robot differs from the controller's model."""
+        return (
+            self.mass_error is not None
+            or self.inertia_error is not None
+            or self.damping > 0
+            or self.friction > 0
+            or self.delay > 0
+        )
+
+
+CALM = DisturbanceLevel("calm", "the [eval] settings as they are: no disturbance")
+
+
+@dataclass(frozen=True)
 class EvalSettings:
     """The ball-bouncing evaluation declared by the preset's ``[eval]`` table."""
 
@@ -105,6 +169,18 @@ class EvalSettings:
     miss_margin: float  # [m]
     workspace_radius: float  # [m]
     cap: int  # hits
+    levels: dict[str, DisturbanceLevel] = field(default_factory=lambda: {"calm": CALM})
+    ladder: tuple[str, ...] = ("calm",)  # levels from easiest to hardest
+    default_level: str = "calm"
+
+    def level(self, name: str | None = None, *, where: str = "") -> DisturbanceLevel:
+        """The named level (None: the default), or a one-line error listing the valid ones
+        (``where``: the preset, for the message)."""
+        key = self.default_level if name is None else name
+        try:
+            return self.levels[key]
+        except KeyError:
+            raise UnknownNameError("evaluation level", key, self.levels, where=where) from None
 
 
 @dataclass(frozen=True)
@@ -316,6 +392,14 @@ def _parse_eval(doc: dict[str, Any], where: str) -> EvalSettings:
     rest = float(ev.get("restitution", 0.855))
     if not 0 < rest <= 1:
         raise PresetError(f"{w}.restitution: must be in (0, 1], got {rest}")
+    levels = _parse_levels(ev, where)
+    ladder = tuple(str(x) for x in ev.get("ladder", [n for n in levels if n == "calm"] or ["calm"]))
+    for n in ladder:
+        if n not in levels:
+            raise UnknownNameError("evaluation level", n, levels, where=f"{w}.ladder")
+    default_level = str(ev.get("level", "calm" if "calm" in levels else next(iter(levels))))
+    if default_level not in levels:
+        raise UnknownNameError("evaluation level", default_level, levels, where=f"{w}.level")
     return EvalSettings(
         apex_height=_positive(float(ev.get("apex_height", 0.3)), f"{w}.apex_height"),
         restitution=rest,
@@ -329,7 +413,103 @@ def _parse_eval(doc: dict[str, Any], where: str) -> EvalSettings:
             float(ev.get("workspace_radius", 0.25)), f"{w}.workspace_radius"
         ),
         cap=cap,
+        levels=levels,
+        ladder=ladder,
+        default_level=default_level,
     )
+
+
+_LEVEL_KEYS = (
+    "description",
+    "camera_noise",
+    "tilt",
+    "restitution",
+    "latency",
+    "mass_error",
+    "inertia_error",
+    "damping",
+    "friction",
+    "delay",
+)
+
+
+def _level_number(t: dict[str, Any], key: str, w: str, *, strict: bool = False) -> float | None:
+    """A number ≥ 0 (> 0 with ``strict``) of a level table, or None when absent."""
+    if key not in t:
+        return None
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise PresetError(f"{w}.{key}: expected a finite number, got {v!r}")
+    if v < 0 or (strict and v == 0):
+        raise PresetError(f"{w}.{key}: must be {'>' if strict else '≥'} 0, got {v!r}")
+    return float(v)
+
+
+def _level_range(
+    t: dict[str, Any], key: str, w: str, low: float, high: float
+) -> tuple[float, float] | None:
+    """A range [a, b] with low ≤ a ≤ b ≤ high of a level table, or None when absent."""
+    if key not in t:
+        return None
+    v = t[key]
+    if isinstance(v, list) and not v:
+        raise PresetError(f"{w}.{key}: the range [] is empty; give [low, high]")
+    ok = (
+        isinstance(v, list)
+        and len(v) == 2
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+    )
+    if not ok:
+        raise PresetError(f"{w}.{key}: expected a range [low, high], got {v!r}")
+    a, b = float(v[0]), float(v[1])
+    if not (np.isfinite(a) and np.isfinite(b)) or a > b:
+        raise PresetError(
+            f"{w}.{key}: the range [{a:g}, {b:g}] is empty; give [low, high] with low <= high"
+        )
+    if a < low or b > high:
+        raise PresetError(
+            f"{w}.{key}: the range [{a:g}, {b:g}] must lie within [{low:g}, {high:g}]"
+        )
+    return a, b
+
+
+def _parse_level(name: str, t: Any, where: str) -> DisturbanceLevel:
+    w = f"{where} [eval.levels.{name}]"
+    if not isinstance(t, dict):
+        raise PresetError(f"{w}: expected a table")
+    for key in t:
+        if key not in _LEVEL_KEYS:
+            raise UnknownNameError("level setting", key, _LEVEL_KEYS, where=w)
+    delay = t.get("delay", 0)
+    if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
+        raise PresetError(f"{w}.delay: must be an integer ≥ 0 [control periods], got {delay!r}")
+    desc = t.get("description", "")
+    if not isinstance(desc, str):
+        raise PresetError(f"{w}.description: expected a string, got {desc!r}")
+    return DisturbanceLevel(
+        name=name,
+        description=desc,
+        camera_noise=_level_number(t, "camera_noise", w, strict=True),
+        tilt=_level_number(t, "tilt", w) or 0.0,  # a standard deviation
+        restitution=_level_range(t, "restitution", w, 1e-9, 1.0),
+        latency=_level_number(t, "latency", w) or 0.0,
+        mass_error=_level_range(t, "mass_error", w, 0.0, 0.9),
+        inertia_error=_level_range(t, "inertia_error", w, 0.0, 0.9),
+        damping=_level_number(t, "damping", w) or 0.0,
+        friction=_level_number(t, "friction", w) or 0.0,
+        delay=delay,
+    )
+
+
+def _parse_levels(ev: dict[str, Any], where: str) -> dict[str, DisturbanceLevel]:
+    """The ``[eval.levels.NAME]`` tables; ``calm`` (no disturbance) is always there."""
+    tables = ev.get("levels", {})
+    if not isinstance(tables, dict):
+        raise PresetError(f"{where} [eval.levels]: expected a table of levels")
+    out: dict[str, DisturbanceLevel] = {"calm": CALM}
+    for name, t in tables.items():
+        out[str(name)] = _parse_level(str(name), t, where)
+    return out
 
 
 def _parse(

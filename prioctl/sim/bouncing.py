@@ -11,10 +11,24 @@ Score: hits until a miss (the ball below the plane by a margin, or farther from 
 than the reachable workspace) or the cap.  Episode k draws its throw and its camera noise
 from ``default_rng([seed, k, 0])`` and ``default_rng([seed, k, 1])``: common random numbers,
 the same for every controller compared.
+
+Levels of difficulty (:class:`~prioctl.preset.DisturbanceLevel`, declared in the preset)
+add, with their own streams so that episode k of a level is the same for every controller:
+
+- per hit (``default_rng([seed, k, 2])``, one draw per hit in order): a tilt of the
+  effective contact normal and a restitution.  When the ball leaves the racket, the
+  simulated relative velocity is mapped back to the incoming one with the nominal
+  restitution (the frictionless model of :mod:`prioctl.strategy`) and reflected again about
+  the tilted normal with the drawn restitution; with no tilt and the nominal restitution
+  this is the identity;
+- observation latency and another camera noise;
+- a robot that differs from the controller's model (``default_rng([seed, k, 3])``): link
+  masses and inertias, joint damping and friction, actuation delay (``Simulation.set_mismatch``).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -27,7 +41,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
     from prioctl.dmp import DMPRunner
-    from prioctl.preset import Preset
+    from prioctl.preset import DisturbanceLevel, Preset
     from prioctl.robot import Robot
     from prioctl.sim.stepper import Simulation
     from prioctl.tasks import TaskStack, TaskState
@@ -63,6 +77,8 @@ class EpisodeResult:
         apex_errors: per bounce, distance of the true apex from the target [m].
         predicted_apex: per bounce, (strategy's apex estimate, true apex) pairs.
         clipped: control ticks whose torque was clipped.
+        disturbances: per disturbed hit, the drawn (tilt_x, tilt_y [rad], restitution).
+        level: the evaluation level's name.
     """
 
     hits: int
@@ -72,6 +88,8 @@ class EpisodeResult:
     predicted_apex: list[tuple[list[float], list[float]]] = field(default_factory=list)
     clipped: int = 0
     trajectory: dict[str, Any] | None = None
+    disturbances: list[tuple[float, float, float]] = field(default_factory=list)
+    level: str = "calm"
 
     @property
     def mean_apex_error(self) -> float:
@@ -178,6 +196,53 @@ class BouncingEpisode:
         pos = np.array([*(land - vel[:2] * fall), self.strategy.plane + height])
         return pos, vel
 
+    def _mismatch(self, level: DisturbanceLevel, seed: int, episode: int) -> None:
+        """Set (or clear) the simulated robot's mismatch for episode k of a level."""
+        if not level.mismatch:
+            self.sim.clear_mismatch()
+            return
+        rng = np.random.default_rng([seed, episode, 3])
+        nv = self.robot.nv
+
+        def factors(rng_range: tuple[float, float] | None) -> FloatArray:
+            sign = rng.choice((-1.0, 1.0), size=nv)  # drawn always: the streams stay aligned
+            size = rng.uniform(0.0, 1.0, size=nv)
+            if rng_range is None:
+                return np.ones(nv)
+            lo, hi = rng_range
+            out: FloatArray = 1.0 + sign * (lo + (hi - lo) * size)
+            return out
+
+        diag = np.diag(self.robot.mass_matrix(self.preset.q0))  # [kg m²] per joint at q₀
+        self.sim.set_mismatch(
+            mass_factor=factors(level.mass_error),
+            inertia_factor=factors(level.inertia_error),
+            damping=level.damping * diag,
+            friction=level.friction * diag,
+            delay=level.delay,
+        )
+
+    def _kick(self, draw: tuple[float, float, float], level: DisturbanceLevel) -> None:
+        """Apply one hit's disturbance to the ball that just left the racket."""
+        sim, robot = self.sim, self.robot
+        kin = robot.site_kinematics(sim.q, sim.qd)
+        n = kin.pose[:3, 2].copy()
+        v_r = kin.velocity[:3]
+        _, v_b = sim.ball_state()
+        rel = v_b - v_r
+        rn = float(rel @ n)
+        if rn <= 0.0:  # not separating along the normal: leave it
+            return
+        e_nom = self.ev.restitution
+        rel_in = rel - rn * n - (rn / e_nom) * n  # the impact model, inverted
+        tilt = level.tilt * np.array([draw[0], draw[1], 0.0])
+        tilt -= (tilt @ n) * n  # in the racket's plane
+        angle = float(np.linalg.norm(tilt))
+        n2 = n if angle == 0.0 else np.cos(angle) * n + np.sin(angle) * (tilt / angle)
+        e = e_nom if level.restitution is None else draw[2]
+        rel_out = rel_in - (1.0 + e) * float(rel_in @ n2) * n2
+        sim.set_ball_velocity(v_r + rel_out)
+
     def run(
         self,
         controller: Controller,
@@ -186,15 +251,25 @@ class BouncingEpisode:
         episode: int,
         cap: int | None = None,
         keep_trajectory: bool = False,
+        level: DisturbanceLevel | None = None,
     ) -> EpisodeResult:
-        """Play one episode with ``controller``."""
+        """Play one episode with ``controller`` at a level of difficulty (default: the
+        preset's default level)."""
         sim, robot, ev, strat = self.sim, self.robot, self.ev, self.strategy
+        lvl = ev.level() if level is None else level
         cap = ev.cap if cap is None else cap
         pos, vel = self.throw(seed, episode)
         noise_rng = np.random.default_rng([seed, episode, 1])
+        hit_rng = np.random.default_rng([seed, episode, 2])
+        self._mismatch(lvl, seed, episode)
         sim.reset(self.preset.q0, np.zeros(robot.nv), ball_pos=pos, ball_vel=vel)
-        kf = BallKalmanFilter(ev.camera_noise)
+        sigma = ev.camera_noise if lvl.camera_noise is None else lvl.camera_noise
+        kf = BallKalmanFilter(sigma)
         dt = sim.control_dt
+        lag = round(lvl.latency / dt)
+        seen: deque[FloatArray] = deque(maxlen=lag + 1)  # true ball positions, oldest first
+        pending: tuple[float, float, float] | None = None  # a hit's disturbance to apply
+        drawn: list[tuple[float, float, float]] = []
         cam_every = max(1, round(1.0 / (ev.camera_rate * dt)))
         st = self.stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
         runner = self._start(st, None, 0.0)
@@ -202,7 +277,6 @@ class BouncingEpisode:
         plan: HitPlan | None = None
         epoch = 0  # filter restarts seen when the current plan was made from the model
         from_model = False
-        pending_apex: list[float] | None = None
         hits, clipped = 0, 0
         last_hit_t = -1.0
         prev_vz = float(vel[2])
@@ -234,9 +308,11 @@ class BouncingEpisode:
                     from_model = True
                     epoch = kf.restarts
                     runner = self._start(st, plan, t)
+            if lag:
+                seen.append(sim.ball_state()[0])
             if k % cam_every == 0:
-                true_p, _ = sim.ball_state()
-                kf.update(t, true_p + noise_rng.normal(scale=ev.camera_noise, size=3))
+                true_p = seen[0] if lag else sim.ball_state()[0]  # what the camera saw
+                kf.update(t, true_p + noise_rng.normal(scale=sigma, size=3))
                 fresh = (
                     kf.ready and kf.updates >= _SETTLED and (not from_model or kf.restarts > epoch)
                 )
@@ -274,18 +350,25 @@ class BouncingEpisode:
             if prev_vz < 0 <= vz and bp[2] < strat.plane + 0.1 and t - last_hit_t > 0.1:
                 hits += 1
                 last_hit_t = t
-                pending_apex = None
                 if hits >= cap:
                     reason = "cap"
                     break
+                if lvl.per_hit:
+                    tx, ty = hit_rng.standard_normal(2)
+                    lo, hi = lvl.restitution or (ev.restitution, ev.restitution)
+                    pending = (float(tx), float(ty), float(lo + (hi - lo) * hit_rng.uniform()))
+            if pending is not None and not sim.ball_touches():
+                self._kick(pending, lvl)
+                drawn.append(pending)
+                pending = None
+                bp, bv = sim.ball_state()
+                vz = float(bv[2])
             if prev_vz > 0 >= vz and hits > 0:
                 true_apex = bp.tolist()
                 apex_errors.append(float(np.linalg.norm(bp - strat.target)))
                 if predicted_now is not None:
                     predicted.append((predicted_now, true_apex))
                 predicted_now = None
-                del pending_apex
-                pending_apex = None
             prev_vz = vz
             if bp[2] < strat.plane - ev.miss_margin:
                 reason = "missed"
@@ -303,6 +386,8 @@ class BouncingEpisode:
             apex_errors=apex_errors,
             predicted_apex=predicted,
             clipped=clipped,
+            disturbances=drawn,
+            level=lvl.name,
         )
         if traj is not None:
             result.trajectory = {key: np.asarray(val) for key, val in traj.items()}

@@ -10,6 +10,7 @@ impossible does not get it.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -125,6 +126,23 @@ class Simulation:
             self._ball_v = int(m.jnt_dofadr[j])
         else:
             self._ball_q = self._ball_v = -1
+        # the robot's links (the bodies its joints move) and the nominal values a mismatch
+        # changes, restored by clear_mismatch()
+        self.link_bodies = np.array(
+            [int(m.jnt_bodyid[m.joint(n).id]) for n in self.robot.joint_names]
+        )
+        self._nominal = (
+            m.body_mass.copy(),
+            m.body_inertia.copy(),
+            m.dof_damping.copy(),
+            m.dof_frictionloss.copy(),
+        )
+        self.delay = 0  # [control periods] of actuation delay
+        self._queue: deque[FloatArray] = deque()
+        self.mismatched = False
+        self._ball_geoms = (
+            np.flatnonzero(m.geom_bodyid == self.ball_body) if self.ball_body >= 0 else np.zeros(0)
+        )
 
     # -- state ----------------------------------------------------------------------------
     @property
@@ -166,6 +184,7 @@ class Simulation:
         if q.shape != (n,):
             raise ShapeMismatchError("q", (n,), q.shape)
         mj.mj_resetData(self.model, self.data)
+        self._queue.clear()
         self.data.qpos[self.qpos_index] = q
         if qd is not None:
             qd = np.asarray(qd, dtype=float)
@@ -179,6 +198,67 @@ class Simulation:
             if ball_vel is not None:
                 self.data.qvel[self._ball_v : self._ball_v + 3] = ball_vel
         mj.mj_forward(self.model, self.data)
+
+    # -- the simulated robot differing from the model --------------------------------------
+    def set_mismatch(
+        self,
+        *,
+        mass_factor: FloatArray | None = None,
+        inertia_factor: FloatArray | None = None,
+        damping: FloatArray | float = 0.0,
+        friction: FloatArray | float = 0.0,
+        delay: int = 0,
+    ) -> None:
+        """Make the simulated robot differ from the Pinocchio model that computes torques.
+
+        Args:
+            mass_factor, inertia_factor: per link (nv,), multiply the MJCF's mass and
+                rotational inertia (None: nominal).
+            damping: viscous damping of each robot joint [N m s/rad], (nv,) or one value.
+            friction: Coulomb friction of each robot joint (MuJoCo ``frictionloss``) [N m],
+                (nv,) or one value.
+            delay: actuation delay [control periods].
+        """
+        self.clear_mismatch()
+        m = self.model
+        b = self.link_bodies
+        if mass_factor is not None:
+            m.body_mass[b] = self._nominal[0][b] * np.asarray(mass_factor)
+        if inertia_factor is not None:
+            m.body_inertia[b] = self._nominal[1][b] * np.asarray(inertia_factor)[:, None]
+        m.dof_damping[self.dof_index] = damping
+        m.dof_frictionloss[self.dof_index] = friction
+        self.delay = int(delay)
+        self._queue.clear()
+        self._mj.mj_setConst(m, self.data)
+        self.mismatched = True
+
+    def clear_mismatch(self) -> None:
+        """Back to the MJCF's robot (the model the controller uses)."""
+        if not self.mismatched:
+            return
+        m = self.model
+        m.body_mass[:] = self._nominal[0]
+        m.body_inertia[:] = self._nominal[1]
+        m.dof_damping[:] = self._nominal[2]
+        m.dof_frictionloss[:] = self._nominal[3]
+        self.delay = 0
+        self._queue.clear()
+        self._mj.mj_setConst(m, self.data)
+        self.mismatched = False
+
+    def ball_touches(self) -> bool:
+        """Whether the ball is in contact with anything now."""
+        d = self.data
+        n = int(d.ncon)
+        if n == 0 or self._ball_geoms.size == 0:
+            return False
+        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
+        return bool(np.isin(g1, self._ball_geoms).any() or np.isin(g2, self._ball_geoms).any())
+
+    def set_ball_velocity(self, vel: FloatArray) -> None:
+        """Set the ball's linear velocity (3,) [m/s] (its spin is kept)."""
+        self.data.qvel[self._ball_v : self._ball_v + 3] = vel
 
     def ball_state(self) -> tuple[FloatArray, FloatArray]:
         """True ball position (3,) [m] and velocity (3,) [m/s]."""
@@ -207,6 +287,9 @@ class Simulation:
         if qd is None:
             qd = self.qd
         tau, clipped = self.torque_for(q, qd, u)
+        if self.delay > 0:  # the torque of tick k acts at tick k + delay
+            self._queue.append(tau)
+            tau = self._queue.popleft() if len(self._queue) > self.delay else self._queue[0]
         if self._contiguous:
             self.data.ctrl[self._a_sl] = tau
         else:
