@@ -26,6 +26,16 @@ import click
     help="Seed of the throws and camera noise: episode k is the same for every law.",
 )
 @click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
+@click.option(
+    "--level",
+    default=None,
+    metavar="NAME",
+    help="Level of difficulty, declared in the preset's [eval.levels] (bouncing: calm, mild, "
+    "rough, harsh, extreme, mismatch; default calm).  --list-levels shows what each adds.",
+)
+@click.option(
+    "--list-levels", is_flag=True, help="List the preset's levels of difficulty and exit."
+)
 @click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option(
@@ -47,6 +57,8 @@ def eval_cmd(
     episodes: int,
     seed: int,
     cap: int | None,
+    level: str | None,
+    list_levels: bool,
     jobs: int,
     as_json: bool,
     save_trajectories: Path | None,
@@ -60,10 +72,19 @@ def eval_cmd(
     law turns the primitives' desired accelerations into joint accelerations; computed
     torque with torque limits drives MuJoCo.  An episode ends when the ball falls below
     the hitting plane, leaves the reachable workspace, or the cap is reached.
+
+    Levels of difficulty add seeded disturbances (a tilted contact normal and a drawn
+    restitution per hit, camera noise and latency, a robot that differs from the model);
+    episode k of a level is the same for every law, so rows of a table compare alike.
+    The mean is printed with a 95 % bootstrap interval over episodes.
     """
     from prioctl.evaluate import evaluate
     from prioctl.evaluate import save_trajectories as save
 
+    if list_levels:
+        for line in _levels(law, preset_name):
+            click.echo(line)
+        return
     if (law is None) == (not oracle):
         raise click.UsageError("give a LAW file or --oracle (not both)")
     if save_trajectories is not None:
@@ -81,6 +102,7 @@ def eval_cmd(
         allow_robot_mismatch=allow_robot_mismatch,
         keep_trajectories=save_trajectories is not None,
         progress=False if quiet else None,
+        level=level,
     )
     if save_trajectories is not None:
         save(res, save_trajectories)
@@ -88,9 +110,32 @@ def eval_cmd(
         click.echo(json.dumps(res.to_dict()))
         return
     d = res.to_dict()
+    lo, hi = d["ci95"]
     click.echo(
-        f"{d['controller']}: {d['mean']:.2f} ± {d['std']:.2f} hits over {episodes} "
-        f"episodes (cap {d['cap']}, seed {seed})"
+        f"{d['controller']}: {d['mean']:.2f} ± {d['std']:.2f} hits (95 % interval "
+        f"{lo:.1f}–{hi:.1f}) over {episodes} episodes at level {d['level']} "
+        f"(cap {d['cap']}, seed {seed})"
     )
     click.echo(f"hits per episode: {' '.join(str(h) for h in d['hits'])}")
+    te = d.get("task_error") or {}
+    if te:
+        cells = ", ".join(f"{k} {v:.3f}" for k, v in te.items() if k != "mean")
+        click.echo(
+            f"closed-loop task-space error RMS(J u + dJ qd - xdd) / RMS(xdd): {cells}; "
+            f"mean {te['mean']:.3f}"
+        )
     click.echo("end reasons: " + ", ".join(f"{k} {v}" for k, v in d["end_reason_counts"].items()))
+
+
+def _levels(law: Path | None, preset_name: str | None) -> list[str]:
+    """Lines listing the levels of the preset a law (or --preset, or bouncing) evaluates on."""
+    from prioctl.evaluate import preset_for
+
+    pre = preset_for(law, preset_name)
+    ev = pre.evaluation
+    out = [f"levels of preset {pre.name!r} ({pre.path}); default {ev.default_level}"]
+    width = max(len(n) for n in ev.levels)
+    for name, lvl in ev.levels.items():
+        rank = f"ladder {ev.ladder.index(name)}" if name in ev.ladder else "off the ladder"
+        out.append(f"  {name:<{width}}  {rank:<14}  {lvl.description}")
+    return out

@@ -1,11 +1,18 @@
-"""``prioctl fit``: a prioritized control law (Algorithm 1) from demonstrations."""
+"""``prioctl fit``: a prioritized control law (Algorithm 1) from demonstrations.
+
+The fit options are shared with ``search`` and ``reproduce`` (:func:`fit_options`): one set of
+click options that builds one :class:`~prioctl.laws.settings.FitSettings`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import click
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def _number_or_auto(value: str, name: str) -> float | str:
@@ -19,6 +26,178 @@ def _number_or_auto(value: str, name: str) -> float | str:
         ) from None
 
 
+def _grid(value: str | None, name: str) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    try:
+        return tuple(float(x) for x in value.split(",") if x.strip())
+    except ValueError:
+        raise click.BadParameter(
+            f"expected numbers separated by commas, got {value!r}", param_hint=name
+        ) from None
+
+
+_OPTIONS: list[Callable[[Any], Any]] = [
+    click.option("--single", is_flag=True, help="Fit the single model of Table I (no hierarchy)."),
+    click.option(
+        "--model",
+        type=click.Choice(["linear", "kernel"]),
+        default="linear",
+        show_default=True,
+        help="linear: du = phi'theta per level (Eq. RWR); kernel: the Woodbury dual (Eq. kernel).",
+    ),
+    click.option(
+        "--kernel",
+        type=click.Choice(["linear+rbf", "rbf", "linear"]),
+        default="linear+rbf",
+        show_default=True,
+        help="Kernel of --model kernel (linear+rbf: the linear part extrapolates, the RBF part "
+        "adds local detail).",
+    ),
+    click.option(
+        "--regularizer",
+        type=click.Choice(["rwr", "crkr"]),
+        default="rwr",
+        show_default=True,
+        help="rwr: (K + lam W^-1)^-1; crkr: the paper's cost form (K + lam diag(u'Nu))^-1.",
+    ),
+    click.option(
+        "--lam",
+        default="auto",
+        show_default=True,
+        help="Ridge lambda >= 0 on the scaled features, or 'auto': the grid point with the "
+        "smallest held-out error by --rule.",
+    ),
+    click.option(
+        "--alpha",
+        default="1",
+        show_default=True,
+        help="Weight scale alpha > 0 of exp(-alpha u'Nu), or 'auto' (chosen with lam).",
+    ),
+    click.option(
+        "--alpha-mode",
+        type=click.Choice(["relative", "absolute"]),
+        default="relative",
+        show_default=True,
+        help="relative: alpha / mean(u'Nu) per level.",
+    ),
+    click.option(
+        "--metric",
+        type=click.Choice(["identity", "inertia", "inverse-inertia"]),
+        default="identity",
+        show_default=True,
+        help="The metric N of the weights.",
+    ),
+    click.option(
+        "--scaling",
+        type=click.Choice(["whitened", "shared", "per-level", "none"]),
+        default="whitened",
+        show_default=True,
+        help="Feature scaling before lam acts. whitened: every level's features standardized "
+        "and decorrelated over the union of ALL primitives' demonstrations, so a direction "
+        "one primitive's data do not move is restrained, not extrapolated; shared: the union, "
+        "standardized only; per-level: each level's own data (prioctl 0.1); none: raw.",
+    ),
+    click.option(
+        "--rule",
+        type=click.Choice(["task", "task-priority", "joint"]),
+        default="task",
+        show_default=True,
+        help="Selection rule of 'auto', on held-out variants (k-fold). task: the composed "
+        "law's task-space error RMS(J_j u + dJ_j qd - xdd_j) / RMS(xdd_j), mean over every "
+        "primitive's data and every task; task-priority: tasks weighted by rank; joint: "
+        "|sum du - (u - u0)| / |u - u0|.",
+    ),
+    click.option(
+        "--bandwidth",
+        type=float,
+        default=None,
+        help="RBF bandwidth (scaled units). Default: median heuristic.",
+    ),
+    click.option(
+        "--max-support",
+        type=click.IntRange(min=1),
+        default=None,
+        help="Kernel levels train on at most this many samples (seeded subsample).",
+    ),
+    click.option(
+        "--folds",
+        type=click.IntRange(min=2),
+        default=5,
+        show_default=True,
+        help="k of the k-fold over recorded variants (selection and diagnostics).",
+    ),
+    click.option("--lam-grid", default=None, metavar="L1,L2,...", help="Candidates of --lam auto."),
+    click.option(
+        "--alpha-grid", default=None, metavar="A1,A2,...", help="Candidates of --alpha auto."
+    ),
+    click.option(
+        "--seed",
+        type=click.IntRange(min=0),
+        default=0,
+        show_default=True,
+        help="Seed of every random choice (support subsample, bandwidth heuristic).",
+    ),
+]
+
+
+def fit_options(fn: F) -> F:
+    """Decorate a command with every fit option (``settings_from`` reads them back)."""
+    for opt in reversed(_OPTIONS):
+        fn = opt(fn)
+    return fn
+
+
+def settings_from(opts: dict[str, Any]) -> Any:
+    """A :class:`~prioctl.laws.settings.FitSettings` from the values of :func:`fit_options`
+    (they are removed from ``opts``)."""
+    from prioctl.laws.settings import FitSettings
+
+    return FitSettings(
+        model=opts.pop("model"),
+        kernel=opts.pop("kernel"),
+        regularizer=opts.pop("regularizer"),
+        lam=_number_or_auto(opts.pop("lam"), "--lam"),
+        alpha=_number_or_auto(opts.pop("alpha"), "--alpha"),
+        alpha_mode=opts.pop("alpha_mode"),
+        metric=opts.pop("metric"),
+        single=opts.pop("single"),
+        scaling=opts.pop("scaling"),
+        rule=opts.pop("rule"),
+        bandwidth=opts.pop("bandwidth"),
+        max_support=opts.pop("max_support"),
+        folds=opts.pop("folds"),
+        lam_grid=_grid(opts.pop("lam_grid"), "--lam-grid"),
+        alpha_grid=_grid(opts.pop("alpha_grid"), "--alpha-grid"),
+        seed=opts.pop("seed"),
+    )
+
+
+def report(law: Any) -> list[str]:
+    """What ``fit`` prints about a fitted law: hyperparameters, the sweep, the diagnostics."""
+    m = law.meta
+    kind = "single model" if m["single"] else "order " + " ⪰ ".join(law.order)
+    model = m["model"] + (f" ({m['kernel']})" if m["model"] == "kernel" else "")
+    out = [
+        f"fitted {model} law ({kind}): lam {m['lam']:g}, alpha {m['alpha']:g} "
+        f"({m['alpha_mode']}), metric {m['metric']}, scaling {m['scaling']}"
+    ]
+    sel = m.get("selection")
+    if sel:
+        out.append(f"selection (rule {m['rule']}): {sel['rule']}")
+        for a, row in zip(sel["alpha_grid"], sel["cv_error"], strict=True):
+            cells = "  ".join(f"{lv:g}:{e:.3f}" for lv, e in zip(sel["lam_grid"], row, strict=True))
+            out.append(f"  alpha {a:g}  lam:error  {cells}")
+    diag = m.get("diagnostics")
+    if diag is not None:
+        out.append(
+            f"held-out task-space error ({m['folds']}-fold over variants): mean {diag.mean:.3f}"
+            f" (priority-weighted {diag.priority_weighted:.3f}); joint-space {diag.joint_mean:.3f}"
+        )
+        out.extend("  " + line for line in diag.lines())
+    return out
+
+
 @click.command("fit")
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option(
@@ -28,70 +207,7 @@ def _number_or_auto(value: str, name: str) -> float | str:
     help="Primitives, highest priority first (hit,move,orient = hit ⪰ move ⪰ orient). "
     "Default: the preset's order.",
 )
-@click.option("--single", is_flag=True, help="Fit the single model of Table I (no hierarchy).")
-@click.option(
-    "--model", type=click.Choice(["linear", "kernel"]), default="linear", show_default=True
-)
-@click.option(
-    "--kernel",
-    type=click.Choice(["rbf", "linear", "linear+rbf"]),
-    default="rbf",
-    show_default=True,
-    help="Kernel of --model kernel.",
-)
-@click.option(
-    "--regularizer",
-    type=click.Choice(["rwr", "crkr"]),
-    default="rwr",
-    show_default=True,
-    help="rwr: (K + lam W^-1)^-1; crkr: the paper's cost form (K + lam diag(u'Nu))^-1.",
-)
-@click.option(
-    "--lam",
-    default="1e-6",
-    show_default=True,
-    help="Ridge lambda >= 0 on standardized features, or 'auto' (k-fold over variants).",
-)
-@click.option(
-    "--alpha",
-    default="1",
-    show_default=True,
-    help="Weight scale alpha > 0 of exp(-alpha u'Nu), or 'auto'.",
-)
-@click.option(
-    "--alpha-mode",
-    type=click.Choice(["relative", "absolute"]),
-    default="relative",
-    show_default=True,
-    help="relative: alpha / mean(u'Nu) per level.",
-)
-@click.option(
-    "--metric",
-    type=click.Choice(["identity", "inertia", "inverse-inertia"]),
-    default="identity",
-    show_default=True,
-    help="The metric N.",
-)
-@click.option(
-    "--bandwidth",
-    type=float,
-    default=None,
-    help="RBF bandwidth (standardized units). Default: median heuristic.",
-)
-@click.option(
-    "--max-support",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Kernel levels train on at most this many samples (seeded subsample).",
-)
-@click.option(
-    "--folds",
-    type=click.IntRange(min=2),
-    default=5,
-    show_default=True,
-    help="k of the k-fold used by 'auto'.",
-)
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@fit_options
 @click.option(
     "-o",
     "--output",
@@ -100,69 +216,25 @@ def _number_or_auto(value: str, name: str) -> float | str:
     help="Law file to write (HDF5).",
 )
 @click.option("--force", is_flag=True, help="Replace an existing output file.")
-def fit(
-    demos: Path,
-    order: str | None,
-    single: bool,
-    model: str,
-    kernel: str,
-    regularizer: str,
-    lam: str,
-    alpha: str,
-    alpha_mode: str,
-    metric: str,
-    bandwidth: float | None,
-    max_support: int | None,
-    folds: int,
-    seed: int,
-    output: Path,
-    force: bool,
-) -> None:
+def fit(demos: Path, order: str | None, output: Path, force: bool, **opts: Any) -> None:
     """Fit a prioritized control law to DEMOS (the paper's Algorithm 1).
 
     Levels are learned lowest priority first; each learns the offset of its primitive's
-    commands from the levels below, weighted by exp(-alpha u'Nu).  --lam auto and --alpha
-    auto choose by one rule applied alike to every law: the composed law's error on
-    held-out variants of all primitives.
+    commands from the levels below, weighted by exp(-alpha u'Nu).  With the defaults,
+    lambda is chosen by one rule applied alike to every law (--rule task: the composed
+    law's held-out task-space error over every primitive's data and every task).  The
+    law file keeps the sweep and the held-out errors per primitive and task, which this
+    command prints (`prioctl inspect LAW` shows them again).
     """
     from prioctl.io.atomic import check_writable
     from prioctl.laws.fit import fit_law
 
-    lam_v: Any = _number_or_auto(lam, "--lam")
-    alpha_v: Any = _number_or_auto(alpha, "--alpha")
+    settings = settings_from(opts)
     check_writable(output)
     if output.exists() and not force:
         raise click.ClickException(f"{output} exists; use --force to replace it")
-    opts: dict[str, Any] = {
-        "model": model,
-        "regularizer": regularizer,
-        "alpha_mode": alpha_mode,
-        "metric": metric,
-    }
-    law = fit_law(
-        demos,
-        order,
-        kernel=kernel,
-        lam=lam_v,
-        alpha=alpha_v,
-        single=single,
-        bandwidth=bandwidth,
-        max_support=max_support,
-        folds=folds,
-        seed=seed,
-        **opts,
-    )
+    law = fit_law(demos, order, settings)
     law.save(output)
-    m = law.meta
-    kind = "single model" if single else "order " + " ⪰ ".join(law.order)
-    click.echo(
-        f"fitted {m['model']} law ({kind}): lam {m['lam']:g}, alpha {m['alpha']:g} "
-        f"({m['alpha_mode']}), metric {m['metric']}; training error {m['train_error']:.3f}"
-    )
-    sel = m.get("selection")
-    if sel:
-        click.echo(f"selection: {sel['rule']}")
-        for a, row in zip(sel["alpha_grid"], sel["cv_error"], strict=True):
-            cells = "  ".join(f"{lv:g}:{e:.3f}" for lv, e in zip(sel["lam_grid"], row, strict=True))
-            click.echo(f"  alpha {a:g}  lam:error  {cells}")
+    for line in report(law):
+        click.echo(line)
     click.echo(f"wrote {output}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
@@ -170,6 +170,7 @@ class Evaluation:
     cap: int
     episodes: list[EpisodeResult]
     level: str = "calm"
+    tasks: dict[str, slice] = field(default_factory=dict)  # primitive → its stacked rows
 
     @property
     def mean(self) -> float:
@@ -178,6 +179,19 @@ class Evaluation:
     @property
     def std(self) -> float:
         return float(np.std(self.hits))
+
+    def task_error(self) -> dict[str, float]:
+        """Closed-loop task-space error per task, pooled over the episodes:
+        RMS(J u + J̇q̇ − ẍ) / RMS(ẍ) of the commands over every tick, with the mean."""
+        if not self.episodes or not self.episodes[0].task_sq:
+            return {}
+        num = np.sum([e.task_sq for e in self.episodes], axis=0)
+        den = np.sum([e.desired_sq for e in self.episodes], axis=0)
+        out: dict[str, float] = {}
+        for name, sl in self.tasks.items():
+            out[name] = float(np.sqrt(num[sl].sum() / max(den[sl].sum(), 1e-300)))
+        out["mean"] = float(np.mean(list(out.values()))) if out else float("nan")
+        return out
 
     def interval(self, confidence: float = 0.95) -> tuple[float, float]:
         """Confidence interval of the mean hits: the percentile bootstrap over episodes
@@ -199,12 +213,23 @@ class Evaluation:
             "mean": self.mean,
             "std": self.std,
             "ci95": [lo, hi],
+            "task_error": self.task_error(),
             "end_reasons": list(self.end_reasons),
             "end_reason_counts": reasons,
             "mean_apex_error": [None if np.isnan(x) else x for x in self.mean_apex_error],
             "seed": self.seed,
             "cap": self.cap,
         }
+
+
+def _task_slices(preset: Preset) -> dict[str, slice]:
+    """Each primitive's rows in the episode's stacked task components (preset order)."""
+    out, start = {}, 0
+    for name in preset.primitive_names:
+        dim = preset.primitive(name).task.dim
+        out[name] = slice(start, start + dim)
+        start += dim
+    return out
 
 
 def bootstrap_interval(
@@ -243,6 +268,17 @@ def _preset_of(
             scene_text=m["robot_scene"],
         )
     return load_preset("bouncing")
+
+
+def preset_for(
+    law: str | os.PathLike[str] | None, preset: str | os.PathLike[str] | Preset | None
+) -> Preset:
+    """The preset ``evaluate`` would use: ``preset`` if given, else the law file's embedded
+    one, else ``bouncing``."""
+    from prioctl.io.laws import load_law
+
+    obj = None if law is None or str(law) == NULLSPACE else load_law(law)
+    return _preset_of(obj, str(law), preset)
 
 
 def evaluate(
@@ -356,6 +392,7 @@ def evaluate(
         cap=cap_v,
         episodes=results,
         level=lvl.name,
+        tasks=_task_slices(pre),
     )
 
 

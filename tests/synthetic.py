@@ -34,11 +34,17 @@ def teacher_samples(
     qd_scale: float = 0.3,
     xdd_scale: float = 0.5,
     explore_fraction: float = 1.0,
+    still: tuple[int, ...] = (),
+    jitter: float = 0.0,
+    hold: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """n samples of one task: q, qd, xdd (every primitive), u*, u, u0.
 
     A fraction ``explore_fraction`` of the samples carries the exploration; the others are
-    the teacher's consistent command u*."""
+    the teacher's consistent command u*.  The joints in ``still`` stay at q₀ up to a
+    Gaussian ``jitter`` [rad, rad/s] (a joint that this primitive's data barely move).
+    The primitives in ``hold`` are met below the named one with ẍ = 0 (held, as ``record``
+    holds the other primitives)."""
     teacher = PrioritizedTeacher(metric)  # type: ignore[arg-type]
     nv = robot.nv
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("q", "qd", "u_star", "u", "u0")}
@@ -48,9 +54,13 @@ def teacher_samples(
     for _ in range(n):
         q = preset.q0 + rng.uniform(-spread, spread, nv)
         qd = rng.normal(scale=qd_scale, size=nv)
+        for k in still:
+            q[k] = preset.q0[k] + jitter * rng.normal()
+            qd[k] = jitter * rng.normal()
         site = SiteQuantities.from_kinematics(robot.site_kinematics(q, qd))
         u0 = nullspace_control(q, qd, preset.q0, preset.kp_null, preset.kd_null)
         mass = robot.mass_matrix(q)
+        held = []
         for p in preset.primitive_names:
             st = preset.primitive(p).task.evaluate(site)
             x_all[p].append(st.x)
@@ -60,11 +70,13 @@ def teacher_samples(
                 task = TaskTarget(st.jacobian, st.drift, xdd)
             else:
                 xdd = np.zeros(st.x.shape[0])
+                if p in hold:
+                    held.append(TaskTarget(st.jacobian, st.drift, xdd))
             xdd_all[p].append(xdd)
         explore = rng.uniform() < explore_fraction
         xi = (offset + sigma * rng.normal(size=nv)) if explore else np.zeros(nv)
-        out["u_star"].append(teacher.solve([task], u0, mass=mass))
-        out["u"].append(teacher.solve([task], u0, mass=mass, exploration=xi))
+        out["u_star"].append(teacher.solve([task, *held], u0, mass=mass))
+        out["u"].append(teacher.solve([task, *held], u0, mass=mass, exploration=xi))
         out["q"].append(q)
         out["qd"].append(qd)
         out["u0"].append(u0)

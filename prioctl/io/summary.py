@@ -70,7 +70,7 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
     law = load_law(p)
     m = law.meta
     out = [
-        f"{p}: prioctl control law (law/1), fitted on demonstrations "
+        f"{p}: prioctl control law ({m.get('format', 'law/2')}), fitted on demonstrations "
         f"{str(m['demos_sha256'])[:12]}… (recorded {m['created_utc']})",
         f"robot       {m['mjcf_name']}  sha256 {law.robot_sha256[:16]}…"
         f"  preset {m['preset_name']!r}",
@@ -78,7 +78,7 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
         f"model {m['model']}{' (' + str(m['kernel']) + ')' if m['model'] == 'kernel' else ''}, "
         f"regularizer {m['regularizer']}, metric {m['metric']}",
         f"            lam {float(m['lam']):g} ({m['lam_rule']}), alpha {float(m['alpha']):g} "
-        f"({m['alpha_mode']})",
+        f"({m['alpha_mode']}), scaling {m.get('scaling', 'per-level')}",
         f"nullspace   q0 {np.array2string(law.q0, precision=3, separator=', ')}  "
         f"kp {np.unique(law.kp)} kd {np.unique(law.kd)}",
     ]
@@ -93,6 +93,16 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
             for key, val in lev.info.items()
         )
         out.append(f"level {k}     {lev.name}: inputs {', '.join(lev.inputs)}; {what}; {info}")
+    diag = m.get("diagnostics")
+    if diag is None:
+        out.append("diagnostics none stored (a law/1 file, or too few variants for the folds)")
+    else:
+        out.append(
+            f"diagnostics held-out task-space error ({m.get('folds', '?')}-fold over variants): "
+            f"mean {diag.mean:.3f}, priority-weighted {diag.priority_weighted:.3f}; "
+            f"joint-space {diag.joint_mean:.3f}"
+        )
+        out.extend("            " + line for line in diag.lines())
     return out
 
 

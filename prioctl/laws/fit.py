@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -245,7 +246,7 @@ def _fit_level(
     for d in parts:
         uhat = d.target.copy()
         for lev, lidx in lower:
-            uhat -= lev.offset_batch(d.V[:, lidx])
+            uhat -= _offset(lev, d.V[:, lidx])
         phis.append(d.V[:, idx])
         uhats.append(uhat)
         costs.append(_cost(uhat, d.metric_weight))
@@ -352,11 +353,35 @@ def _fit_levels(
     return [lev for lev, _ in fitted[::-1]]
 
 
+OFFSET_BLOCK_ENTRIES = 1 << 22
+"""Kernel entries formed at a time when a kernel level is evaluated on many samples."""
+
+
+def _offset(lev: Level, phi: FloatArray) -> FloatArray:
+    """Δu of one level on raw features (T, d): ``Level.offset_batch``, with kernel levels
+    through the threaded kernels of :mod:`prioctl.laws.kernels`, in blocks of rows (the
+    fit evaluates every lower level on every level's training data)."""
+    if not lev.is_kernel:
+        return lev.offset_batch(phi)
+    from prioctl.laws.kernels import Kernel
+
+    assert lev.support is not None and lev.dual_coef is not None
+    z = (phi - lev.mean) / lev.scale
+    if lev.whitening is not None:
+        z = z @ lev.whitening
+    kern = Kernel(lev.kernel, lev.bandwidth)
+    out = np.empty((z.shape[0], lev.dual_coef.shape[1]))
+    rows = max(1, OFFSET_BLOCK_ENTRIES // max(1, lev.support.shape[0]))
+    for i in range(0, z.shape[0], rows):
+        out[i : i + rows] = kern(z[i : i + rows], lev.support) @ lev.dual_coef
+    return out
+
+
 def _offsets(problem: _Problem, levels: Sequence[Level], d: PrimitiveData) -> FloatArray:
     """Σ_n Δu_n of the levels on a primitive's samples, (T, nv)."""
     out = np.zeros_like(d.target)
     for lev in levels:
-        out += lev.offset_batch(d.V[:, problem.index(lev.inputs)])
+        out += _offset(lev, d.V[:, problem.index(lev.inputs)])
     return out
 
 
@@ -397,7 +422,13 @@ class _Sums:
         )
 
 
-def _held_out(problem: _Problem, cfg: FitSettings, lam: float, alpha: float) -> TaskSpaceErrors:
+def _held_out(
+    problem: _Problem,
+    cfg: FitSettings,
+    lam: float,
+    alpha: float,
+    tick: Callable[[], None] | None = None,
+) -> TaskSpaceErrors:
     """Task- and joint-space errors of the composed law on held-out variants: k-fold over
     the recorded variants (variant index mod k), each sample predicted by the law fitted
     without its fold."""
@@ -411,6 +442,8 @@ def _held_out(problem: _Problem, cfg: FitSettings, lam: float, alpha: float) -> 
             continue
         sums.add(problem, _fit_levels(problem, train, cfg, lam, alpha), test)
         used += 1
+        if tick is not None:
+            tick()
     if used == 0:
         raise FitError(
             f"too few variants for {k}-fold cross-validation (every primitive needs ≥ {k}); "
@@ -424,6 +457,26 @@ def _held_out(problem: _Problem, cfg: FitSettings, lam: float, alpha: float) -> 
             stacklevel=4,
         )
     return sums.errors(problem)
+
+
+def _check_sizes(problem: _Problem, single: bool) -> None:
+    """Refuse data with fewer samples than features (before any fold is tried)."""
+    if single:
+        n = sum(d.n for d in problem.data.values())
+        dim = len(problem.index(tuple(problem.dims)))
+        if n <= dim:
+            raise FitError(
+                f"the union of all primitives has {n} samples, fewer than its {dim} features; "
+                "record longer demonstrations"
+            )
+        return
+    for name, d in problem.data.items():
+        dim = len(problem.index((name,)))
+        if d.n <= dim:
+            raise FitError(
+                f"primitive {name!r} has {d.n} samples, fewer than its {dim} features; "
+                "record longer demonstrations"
+            )
 
 
 def _pass_on(caught: Sequence[warnings.WarningMessage], *, quiet: bool) -> None:
@@ -522,6 +575,7 @@ def fit_law(
     settings: FitSettings | None = None,
     *,
     validate: bool = True,
+    progress: bool | None = None,
     **overrides: Any,
 ) -> PrioritizedLaw:
     """Fit a prioritized control law (Algorithm 1) or the single-model baseline.
@@ -534,6 +588,8 @@ def fit_law(
         settings: every fit option (:class:`~prioctl.laws.settings.FitSettings`; default:
             its defaults: linear, shared scaling, ``lam="auto"`` by the ``task`` rule).
         validate: check the demonstrations file against its layout first.
+        progress: a progress bar over the held-out fits (default: when stderr is a
+            terminal).
         **overrides: fields of ``settings`` to change, e.g. ``lam=1.0, single=True``.
 
     Returns:
@@ -545,14 +601,19 @@ def fit_law(
         cfg = cfg.replace(**overrides)
     d, opened = _load(demos)
     try:
-        return _fit(d, order, cfg, validate=validate)
+        return _fit(d, order, cfg, validate=validate, progress=progress)
     finally:
         if opened:
             d.close()
 
 
 def _fit(
-    demos: Demos, order: Sequence[str] | str | None, cfg: FitSettings, *, validate: bool
+    demos: Demos,
+    order: Sequence[str] | str | None,
+    cfg: FitSettings,
+    *,
+    validate: bool,
+    progress: bool | None,
 ) -> PrioritizedLaw:
     if validate:
         from prioctl.io.layout import InvalidFileError, load_layout, require_valid
@@ -563,12 +624,26 @@ def _fit(
             raise FitError(str(exc)) from None
     seq = _check_order(order, demos)
     problem = _problem(demos, seq, cfg.metric)
+    _check_sizes(problem, cfg.single)
     lams, alphas = cfg.lam_candidates, cfg.alpha_candidates
     searched = len(lams) > 1 or len(alphas) > 1
+    bar = None
+    if sys.stderr.isatty() if progress is None else progress:
+        from tqdm import tqdm
+
+        what = "single model" if cfg.single else ",".join(seq)
+        bar = tqdm(
+            total=len(lams) * len(alphas) * cfg.folds,
+            desc=f"fit {what}",
+            unit="fit",
+            file=sys.stderr,
+            leave=False,
+        )
+    tick = None if bar is None else (lambda: bar.update(1))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if searched:
-            grid = [[_held_out(problem, cfg, lv, a) for lv in lams] for a in alphas]
+            grid = [[_held_out(problem, cfg, lv, a, tick) for lv in lams] for a in alphas]
             scores = np.array([[e.score(cfg.rule) for e in row] for row in grid])
             best = np.where(np.isfinite(scores), scores, np.inf)
             ia, il = np.unravel_index(int(np.argmin(best)), scores.shape)
@@ -577,10 +652,12 @@ def _fit(
         else:
             lam, alpha = lams[0], alphas[0]
             try:
-                diagnostics = _held_out(problem, cfg, lam, alpha)
+                diagnostics = _held_out(problem, cfg, lam, alpha, tick)
             except FitError as exc:  # λ and α given: the law does not need the folds
                 warnings.warn(f"no held-out diagnostics: {exc}", RuntimeWarning, stacklevel=2)
                 diagnostics = None
+    if bar is not None:
+        bar.close()
     # the grid's folds repeat each numerical warning many times: pass on one of each kind
     _pass_on(caught, quiet=searched)
     with warnings.catch_warnings(record=True) as caught:

@@ -79,6 +79,9 @@ class EpisodeResult:
         clipped: control ticks whose torque was clipped.
         disturbances: per disturbed hit, the drawn (tilt_x, tilt_y [rad], restitution).
         level: the evaluation level's name.
+        task_sq: per task component, Σ over ticks of (J u + J̇q̇ − ẍ)² of the commanded u
+            (the closed-loop task-space error's numerator), (M,).
+        desired_sq: per task component, Σ over ticks of ẍ², (M,).
     """
 
     hits: int
@@ -90,6 +93,15 @@ class EpisodeResult:
     trajectory: dict[str, Any] | None = None
     disturbances: list[tuple[float, float, float]] = field(default_factory=list)
     level: str = "calm"
+    task_sq: list[float] = field(default_factory=list)
+    desired_sq: list[float] = field(default_factory=list)
+
+    def task_error(self, slices: list[slice] | None = None) -> list[float]:
+        """Closed-loop task-space error: per task (``slices`` of the stacked components; None:
+        per component), RMS(J u + J̇q̇ − ẍ) / RMS(ẍ) over the episode's ticks."""
+        num, den = np.asarray(self.task_sq), np.asarray(self.desired_sq)
+        parts = slices or [slice(i, i + 1) for i in range(num.shape[0])]
+        return [float(np.sqrt(num[s].sum() / max(den[s].sum(), 1e-300))) for s in parts]
 
     @property
     def mean_apex_error(self) -> float:
@@ -270,6 +282,8 @@ class BouncingEpisode:
         seen: deque[FloatArray] = deque(maxlen=lag + 1)  # true ball positions, oldest first
         pending: tuple[float, float, float] | None = None  # a hit's disturbance to apply
         drawn: list[tuple[float, float, float]] = []
+        sq_task = np.zeros(self.stack.dim)  # Σ (J u + J̇q̇ − ẍ)², Σ ẍ² per component
+        sq_desired = np.zeros(self.stack.dim)
         cam_every = max(1, round(1.0 / (ev.camera_rate * dt)))
         st = self.stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
         runner = self._start(st, None, 0.0)
@@ -336,6 +350,9 @@ class BouncingEpisode:
                         runner.set_goal(g, gd, time_to_go=plan.t_hit - t)
             xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
             u = controller(q, qd, xdd, st)
+            miss = st.jacobian @ u + st.drift - xdd
+            sq_task += miss * miss
+            sq_desired += xdd * xdd
             res = sim.step(u, q, qd)
             clipped += res.clipped
             runner.step(dt)
@@ -388,6 +405,8 @@ class BouncingEpisode:
             clipped=clipped,
             disturbances=drawn,
             level=lvl.name,
+            task_sq=sq_task.tolist(),
+            desired_sq=sq_desired.tolist(),
         )
         if traj is not None:
             result.trajectory = {key: np.asarray(val) for key, val in traj.items()}

@@ -1,0 +1,39 @@
+"""Issue 8 on a default recording: every order fitted with the defaults does its tasks
+offline (held-out task-space error within 2.5× the single model's) and in closed loop (at
+least 90 % of the oracle's mean hits at ``calm``, cap 100, 10 episodes)."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from prioctl.evaluate import evaluate
+from prioctl.laws.fit import fit_law
+from prioctl.recorder import record
+
+ORDERS = [",".join(p) for p in itertools.permutations(("hit", "move", "orient"))]
+EPISODES, CAP, SEED = 10, 100, 0
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    demos = record(tmp_path_factory.mktemp("defaults") / "demos.h5", seed=0, progress=False)
+    single = fit_law(demos, single=True)
+    oracle = evaluate(oracle=True, episodes=EPISODES, cap=CAP, seed=SEED, jobs=2)
+    return {"demos": demos, "single": single, "oracle": oracle}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("order", ORDERS)
+def test_each_order_with_the_defaults_does_its_tasks(
+    study: dict[str, Any], order: str, tmp_path: Path
+) -> None:
+    law = fit_law(study["demos"], order)
+    assert law.meta["lam_rule"] != "given" and law.meta["scaling"] == "whitened"
+    ratio = law.meta["diagnostics"].mean / study["single"].meta["diagnostics"].mean
+    assert ratio <= 2.5, ratio
+    res = evaluate(law.save(tmp_path / "law.h5"), episodes=EPISODES, cap=CAP, seed=SEED, jobs=2)
+    assert res.mean >= 0.9 * study["oracle"].mean, (res.hits, study["oracle"].hits)
