@@ -4,6 +4,7 @@ a mismatched robot; common random numbers; the impact model they go through; bad
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +69,7 @@ def test_a_harder_level_makes_the_oracle_score_no_more(preset: Preset) -> None:
         evaluate(oracle=True, episodes=3, seed=2, cap=25, level=lv, jobs=2).mean
         for lv in preset.evaluation.ladder
     ]
-    assert all(b <= a for a, b in zip(means, means[1:], strict=False)), means
+    assert all(b <= a for a, b in itertools.pairwise(means)), means
     assert means[-1] < means[0], means
 
 
