@@ -63,19 +63,37 @@ class Pool:
 
 
 def commands_stamp(path: str) -> str:
-    """A hash of what decides a law's commands (its arrays and preset), not of its metadata:
-    the law chosen by 'auto' and the same law refitted at the chosen λ play once."""
+    """A hash of what decides a law's commands (its arrays), not of its metadata: the law
+    chosen by 'auto' and the same law refitted at the chosen λ play once.  (Episodes are
+    played on the shipped preset, so the preset a law embeds does not enter.)"""
     import hashlib
 
-    from prioctl.io.laws import load_law
+    import h5py
 
-    law = load_law(path)
-    h = hashlib.sha256(str(law.meta["robot_preset"]).encode())
-    for lev in law.levels:
-        for arr in (lev.mean, lev.scale, lev.theta, lev.support, lev.dual_coef, lev.whitening):
-            if arr is not None:
-                h.update(np.ascontiguousarray(arr).tobytes())
+    h = hashlib.sha256()
+    with h5py.File(path, "r") as f:
+        levels = sorted(f["levels"], key=lambda k: int(f["levels"][k].attrs["priority"]))
+        for key in levels:
+            g = f["levels"][key]
+            for name in ("scaler_mean", "scaler_scale", "theta", "support", "dual_coef"):
+                if name in g:
+                    h.update(np.ascontiguousarray(g[name][()]).tobytes())
+            if "scaler_whitening" in g:
+                h.update(np.ascontiguousarray(g["scaler_whitening"][()]).tobytes())
     return h.hexdigest()[:16]
+
+
+def level_stamp(name: str) -> str:
+    """A hash of what a level of the shipped preset does (its description aside), so that a
+    changed level is played again."""
+    import dataclasses
+    import hashlib
+
+    from prioctl.preset import load_preset
+
+    lvl = load_preset("bouncing").evaluation.level(name)
+    fields = {k: v for k, v in dataclasses.asdict(lvl).items() if k not in ("name", "description")}
+    return hashlib.sha256(repr(sorted(fields.items())).encode()).hexdigest()[:10]
 
 
 def short(row: str) -> str:
@@ -163,13 +181,14 @@ class Study:
 
         a = self.args
         stamp = controller if controller == "oracle" else commands_stamp(controller)
-        key = f"eval:{stamp}:{level}:{a.episodes}:{a.seed}:{a.cap}"
+        key = f"eval:{stamp}:{level}:{level_stamp(level)}:{a.episodes}:{a.seed}:{a.cap}"
         if key in self.cache:
             return dict(self.cache[key])
         t = time.time()
         res = evaluate(
             None if controller == "oracle" else controller,
             oracle=controller == "oracle",
+            preset="bouncing",  # the shipped levels, whatever the law's recording embedded
             episodes=a.episodes,
             seed=a.seed,
             cap=a.cap,

@@ -109,7 +109,8 @@ class DisturbanceLevel:
             (a random horizontal direction in the racket's plane).
         restitution: per-hit restitution drawn uniformly from (low, high); None: the
             simulation's own (≈ the ``[eval]`` restitution).
-        latency: age of every ball observation when it reaches the filter [s].
+        latency: age of every ball observation when it reaches the filter [s]; a whole
+            number of control periods (checked by the episode).
         mass_error: the simulated robot's link masses off by a relative error drawn
             uniformly from (low, high) with a random sign, per link and episode (None: exact).
         inertia_error: the same for the links' rotational inertias.
@@ -376,7 +377,7 @@ def _parse_record(doc: dict[str, Any], where: str) -> RecordDefaults:
     )
 
 
-def _parse_eval(doc: dict[str, Any], where: str) -> EvalSettings:
+def _parse_eval(doc: dict[str, Any], where: str, period: float) -> EvalSettings:
     w = f"{where} [eval]"
     ev = doc.get("eval", {})
     if not isinstance(ev, dict):
@@ -392,12 +393,21 @@ def _parse_eval(doc: dict[str, Any], where: str) -> EvalSettings:
     rest = float(ev.get("restitution", 0.855))
     if not 0 < rest <= 1:
         raise PresetError(f"{w}.restitution: must be in (0, 1], got {rest}")
-    levels = _parse_levels(ev, where)
-    ladder = tuple(str(x) for x in ev.get("ladder", [n for n in levels if n == "calm"] or ["calm"]))
+    levels = _parse_levels(ev, where, period)
+    raw_ladder = ev.get("ladder", ["calm"])
+    if not (
+        isinstance(raw_ladder, list) and raw_ladder and all(isinstance(x, str) for x in raw_ladder)
+    ):
+        raise PresetError(
+            f"{w}.ladder: expected a non-empty list of level names, got {raw_ladder!r}"
+        )
+    ladder = tuple(raw_ladder)
     for n in ladder:
         if n not in levels:
             raise UnknownNameError("evaluation level", n, levels, where=f"{w}.ladder")
-    default_level = str(ev.get("level", "calm" if "calm" in levels else next(iter(levels))))
+    default_level = ev.get("level", "calm")
+    if not isinstance(default_level, str):
+        raise PresetError(f"{w}.level: expected a level name, got {default_level!r}")
     if default_level not in levels:
         raise UnknownNameError("evaluation level", default_level, levels, where=f"{w}.level")
     return EvalSettings(
@@ -473,7 +483,7 @@ def _level_range(
     return a, b
 
 
-def _parse_level(name: str, t: Any, where: str) -> DisturbanceLevel:
+def _parse_level(name: str, t: Any, where: str, period: float) -> DisturbanceLevel:
     w = f"{where} [eval.levels.{name}]"
     if not isinstance(t, dict):
         raise PresetError(f"{w}: expected a table")
@@ -486,13 +496,20 @@ def _parse_level(name: str, t: Any, where: str) -> DisturbanceLevel:
     desc = t.get("description", "")
     if not isinstance(desc, str):
         raise PresetError(f"{w}.description: expected a string, got {desc!r}")
+    latency = _level_number(t, "latency", w) or 0.0
+    ticks = latency / period
+    if abs(ticks - round(ticks)) > 1e-6:
+        raise PresetError(
+            f"{w}.latency: {latency:g} s is not a whole number of control periods; use a "
+            f"multiple of {period:g} s"
+        )
     return DisturbanceLevel(
         name=name,
         description=desc,
         camera_noise=_level_number(t, "camera_noise", w, strict=True),
         tilt=_level_number(t, "tilt", w) or 0.0,  # a standard deviation
         restitution=_level_range(t, "restitution", w, 1e-9, 1.0),
-        latency=_level_number(t, "latency", w) or 0.0,
+        latency=latency,
         mass_error=_level_range(t, "mass_error", w, 0.0, 0.9),
         inertia_error=_level_range(t, "inertia_error", w, 0.0, 0.9),
         damping=_level_number(t, "damping", w) or 0.0,
@@ -501,14 +518,14 @@ def _parse_level(name: str, t: Any, where: str) -> DisturbanceLevel:
     )
 
 
-def _parse_levels(ev: dict[str, Any], where: str) -> dict[str, DisturbanceLevel]:
+def _parse_levels(ev: dict[str, Any], where: str, period: float) -> dict[str, DisturbanceLevel]:
     """The ``[eval.levels.NAME]`` tables; ``calm`` (no disturbance) is always there."""
     tables = ev.get("levels", {})
     if not isinstance(tables, dict):
         raise PresetError(f"{where} [eval.levels]: expected a table of levels")
     out: dict[str, DisturbanceLevel] = {"calm": CALM}
     for name, t in tables.items():
-        out[str(name)] = _parse_level(str(name), t, where)
+        out[str(name)] = _parse_level(str(name), t, where, period)
     return out
 
 
@@ -594,7 +611,7 @@ def _parse(
         ball_body=str(ball.get("body", "ball")),
         ball_radius=float(ball.get("radius", 0.02)),
         record=_parse_record(doc, w),
-        evaluation=_parse_eval(doc, w),
+        evaluation=_parse_eval(doc, w, 1.0 / rate),
         embedded_mjcf=mjcf_text,
         embedded_scene=scene_text,
     )

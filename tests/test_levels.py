@@ -201,6 +201,7 @@ def test_an_unknown_level_lists_the_valid_ones() -> None:
         ("delay = 1.5", r"\[eval\.levels\.bad\]\.delay"),
         ("tilt = 'big'", r"\[eval\.levels\.bad\]\.tilt: expected a finite number"),
         ("tlit = 0.01", r"Unknown level setting 'tlit' in .*\[eval\.levels\.bad\]"),
+        ("latency = 0.005", r"\[eval\.levels\.bad\]\.latency: 0.005 s is not a whole number"),
     ],
 )
 def test_a_bad_level_is_refused_when_the_preset_loads(
@@ -223,6 +224,14 @@ def test_a_ladder_or_default_naming_an_unknown_level_is_refused(
         load_preset_text(
             text, source="p.toml", mjcf_text=preset.mjcf_text, scene_text=preset.scene_text
         )
+    for bad in ("3", '"calm"', "[]"):
+        start = preset.text.index("ladder = ")
+        end = preset.text.index("\n", start)
+        text = preset.text[:start] + f"ladder = {bad}" + preset.text[end:]
+        with pytest.raises(PresetError, match=r"\[eval\]\.ladder: expected a non-empty list"):
+            load_preset_text(
+                text, source="p.toml", mjcf_text=preset.mjcf_text, scene_text=preset.scene_text
+            )
 
 
 def test_list_levels_prints_every_level() -> None:

@@ -7,10 +7,11 @@ task-space diagnostics, and the embedded robot, scene and preset with their hash
 Reading needs numpy and h5py only.
 
 ``law/2`` adds to ``law/1``: ``/law@scaling`` (the feature scaling; every level still
-stores its own scaler, so the commands are computed alike), ``/law@rule`` and
-``/law@folds``, the optional ``/diagnostics`` group and the per-rule grids of
-``/selection``.  A ``law/1`` file (prioctl 0.1, per-level scaling) loads unchanged, with
-``meta["scaling"] = "per-level"`` and no diagnostics.
+stores its own scaler_mean/scale, and a kernel level of a whitened law also its
+``scaler_whitening`` R: z = ((φ − mean)/scale) R), ``/law@rule`` and ``/law@folds``, the
+optional ``/diagnostics`` group and the per-rule grids of ``/selection``.  A ``law/1`` file
+(prioctl 0.1, per-level scaling) loads unchanged, with ``meta["scaling"] = "per-level"`` and
+no diagnostics.
 """
 
 from __future__ import annotations
@@ -50,9 +51,15 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
 
     import prioctl
     from prioctl.io.atomic import atomic_path
+    from prioctl.laws.settings import RULES, SCALINGS
 
     str_dt = h5py.string_dtype()
     meta = law.meta
+    for key, valid in (("scaling", SCALINGS), ("rule", RULES)):
+        if key in meta and meta[key] not in valid:
+            from prioctl.errors import UnknownNameError
+
+            raise UnknownNameError(key, meta[key], valid, where="the law's meta")
     final = Path(path)
     with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
         f.attrs["prioctl_format"] = FORMAT
@@ -78,7 +85,10 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
         g.attrs["lam"] = np.float64(meta.get("lam", np.nan))
         g.attrs["alpha"] = np.float64(meta.get("alpha", np.nan))
         g.attrs["feature_layout"] = (
-            "[xdd of the level's inputs..., qd, q, 1], scaled by the level's scaler_mean/scale"
+            "phi = [xdd of the level's inputs..., qd, q, 1]; linear level: "
+            "du = ((phi - scaler_mean) / scaler_scale) @ theta; kernel level: "
+            "z = ((phi - scaler_mean) / scaler_scale) [@ scaler_whitening when present], "
+            "du = k(z, support) @ dual_coef"
         )
         n = f.create_group("nullspace")
         n.attrs["q0"] = law.q0
@@ -162,8 +172,8 @@ def load_law(
         allow_robot_mismatch: accept a law of another robot anyway.
         validate: check the file against its layout first.
         kernel_dtype: precision of the RBF part of ``control()`` (float32 by default:
-            half the memory read per call, relative error ~1e-6; ``control_batch`` is always
-            float64).
+            half the memory read per call, rounding error growing with the dual coefficients,
+            ~1e-6 relative for well-regularized laws; ``control_batch`` is always float64).
 
     Raises:
         LawFileError: a file that is missing, not HDF5, of another format or a newer version,

@@ -167,12 +167,18 @@ def _cost(uhat: FloatArray, n_mat: FloatArray | None) -> FloatArray:
     return out
 
 
+def _flat(mean: FloatArray, scale: FloatArray) -> NDArray[np.bool_]:
+    """Columns that do not move (the bias, a joint no demonstration moves)."""
+    flat: NDArray[np.bool_] = scale < 1e-12 * np.maximum(1.0, np.abs(mean))
+    return flat
+
+
 def _standardizer(rows: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Column mean and standard deviation; a constant column (the bias) keeps mean 0 and
     scale 1 so that it stays a bias."""
     mean = rows.mean(axis=0)
     scale = rows.std(axis=0)
-    flat = scale < 1e-12 * np.maximum(1.0, np.abs(mean))
+    flat = _flat(mean, scale)
     mean[flat] = 0.0
     scale[flat] = 1.0
     return mean, scale
@@ -192,11 +198,10 @@ WHITENING_FLOOR = 1e-8
 raised to it before C^(-1/2) is formed (a direction that no demonstration moves)."""
 
 
-def _whitening(rows: FloatArray) -> FloatArray:
-    """C^(-1/2) (symmetric, d × d) of the standardized rows' correlation matrix C; the
-    constant columns (the bias) are left alone."""
+def _whitening(rows: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
+    """C^(-1/2) (symmetric, d × d) of the correlation matrix C of the standardized rows'
+    columns ``keep``; the others (the bias, columns that do not move) are left alone."""
     d = rows.shape[1]
-    keep = np.ptp(rows, axis=0) > 0
     out = np.eye(d)
     if keep.sum() == 0:
         return out
@@ -223,8 +228,11 @@ def _level_scalers(
         if scaling == "none":
             out[inputs] = _Scaler(np.zeros(cols.shape[1]), np.ones(cols.shape[1]))
             continue
+        raw_mean, raw_scale = cols.mean(axis=0), cols.std(axis=0)
         mean, scale = _standardizer(cols)
-        white = _whitening((cols - mean) / scale) if scaling == "whitened" else None
+        white = None
+        if scaling == "whitened":
+            white = _whitening((cols - mean) / scale, ~_flat(raw_mean, raw_scale))
         out[inputs] = _Scaler(mean, scale, white)
     return out
 
@@ -586,7 +594,7 @@ def fit_law(
             (default: the preset's order).  The single model uses the union of these
             primitives' data (and the order for the ``task-priority`` rule only).
         settings: every fit option (:class:`~prioctl.laws.settings.FitSettings`; default:
-            its defaults: linear, shared scaling, ``lam="auto"`` by the ``task`` rule).
+            its defaults: linear, whitened scaling, ``lam="auto"`` by the ``task`` rule).
         validate: check the demonstrations file against its layout first.
         progress: a progress bar over the held-out fits (default: when stderr is a
             terminal).

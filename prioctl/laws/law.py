@@ -116,8 +116,10 @@ class _KernelPlan:
     part Σ_i exp(e_i) α_i with e_i = −‖s_i‖²/2b² + s_i·z/b² − ‖z‖²/2b² ≤ 0 is one
     matrix-vector product, two shifts and one exp over the n support points, computed in
     ``kernel_dtype``: float32 by default, which halves the memory read per call (about 2×
-    faster for 15 000 support points, ``benchmarks/bench_control_latency.py``) at a relative
-    error of ~1e-6; float64 on request.  ``control_batch`` always computes in float64.
+    faster for 15 000 support points, ``benchmarks/bench_control_latency.py``) at a rounding
+    error that grows with the dual coefficients (~1e-6 relative for well-regularized laws,
+    more for a nearly interpolating one at tiny λ: use float64 there); float64 on request.
+    ``control_batch`` always computes in float64.
     """
 
     level: Level

@@ -53,7 +53,8 @@ RULES: tuple[str, ...] = ("task", "task-priority", "joint")
 - ``task-priority``: the same, task j weighted by its rank (N for the highest priority,
   1 for the lowest).
 - ``joint``: the joint-space error ‖Σ_n Δu_n − (u − u₀)‖ / ‖u − u₀‖ averaged over primitives
-  (prioctl 0.1's rule).
+  (prioctl 0.1's measure; its squares are now pooled over the folds instead of averaging
+  the folds' ratios).
 """
 
 RULE_TEXT: dict[str, str] = {
@@ -112,7 +113,7 @@ class FitSettings:
         alpha_mode: ``"relative"`` (α / mean(ûᵀNû) per level) or ``"absolute"``.
         metric: N: ``"identity"``, ``"inertia"`` (M(q)) or ``"inverse-inertia"``.
         single: fit the single model of Table I (one regression on the union, no hierarchy).
-        scaling: feature scaling, one of :data:`SCALINGS` (default ``"shared"``).
+        scaling: feature scaling, one of :data:`SCALINGS` (default ``"whitened"``).
         rule: selection rule of ``"auto"``, one of :data:`RULES` (default ``"task"``).
         bandwidth: RBF bandwidth b > 0 in scaled units; None: the median heuristic.
         max_support: kernel levels train on at most this many samples (seeded subsample).

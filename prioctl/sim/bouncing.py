@@ -279,6 +279,13 @@ class BouncingEpisode:
         kf = BallKalmanFilter(sigma)
         dt = sim.control_dt
         lag = round(lvl.latency / dt)
+        if abs(lag * dt - lvl.latency) > 1e-9:
+            from prioctl.errors import PresetError
+
+            raise PresetError(
+                f"level {lvl.name!r}: latency {lvl.latency:g} s is not a whole number of "
+                f"control periods ({dt * 1e3:g} ms); use a multiple of {dt:g} s"
+            )
         seen: deque[FloatArray] = deque(maxlen=lag + 1)  # true ball positions, oldest first
         pending: tuple[float, float, float] | None = None  # a hit's disturbance to apply
         drawn: list[tuple[float, float, float]] = []

@@ -211,12 +211,16 @@ class Simulation:
     ) -> None:
         """Make the simulated robot differ from the Pinocchio model that computes torques.
 
+        Call it before :meth:`reset` (``mj_setConst`` uses the data as scratch).  With a
+        delay of d periods the first command's torque acts for the first d + 1 periods.
+
         Args:
             mass_factor, inertia_factor: per link (nv,), multiply the MJCF's mass and
                 rotational inertia (None: nominal).
-            damping: viscous damping of each robot joint [N m s/rad], (nv,) or one value.
-            friction: Coulomb friction of each robot joint (MuJoCo ``frictionloss``) [N m],
-                (nv,) or one value.
+            damping: viscous damping added to each robot joint's [N m s/rad], (nv,) or one
+                value.
+            friction: Coulomb friction added to each robot joint's (MuJoCo
+                ``frictionloss``) [N m], (nv,) or one value.
             delay: actuation delay [control periods].
         """
         self.clear_mismatch()
@@ -226,8 +230,8 @@ class Simulation:
             m.body_mass[b] = self._nominal[0][b] * np.asarray(mass_factor)
         if inertia_factor is not None:
             m.body_inertia[b] = self._nominal[1][b] * np.asarray(inertia_factor)[:, None]
-        m.dof_damping[self.dof_index] = damping
-        m.dof_frictionloss[self.dof_index] = friction
+        m.dof_damping[self.dof_index] = self._nominal[2][self.dof_index] + damping
+        m.dof_frictionloss[self.dof_index] = self._nominal[3][self.dof_index] + friction
         self.delay = int(delay)
         self._queue.clear()
         self._mj.mj_setConst(m, self.data)
