@@ -138,8 +138,14 @@ class Study:
         """The law file of a row with some fit settings (fitted once, kept in --out)."""
         from prioctl.io.laws import load_law
         from prioctl.laws.fit import fit_law
+        from prioctl.laws.settings import FitSettings
 
-        tag = "_".join(f"{k}-{v}" for k, v in sorted(settings.items()))
+        default = FitSettings()
+        settings = {"scaling": default.scaling, **settings}
+        if "lam" not in settings:  # the rule matters only when λ is chosen
+            settings = {"rule": default.rule, **settings}
+        named = {k: v for k, v in settings.items() if not (k == "scaling" and v == "whitened")}
+        tag = "_".join(f"{k}-{v}" for k, v in sorted(named.items()))
         name = f"{row.replace(',', '-')}__{tag or 'default'}.h5".replace("+", "p")
         path = self.out / "laws" / name
         key = f"law:{name}"
@@ -236,7 +242,8 @@ class Study:
                     grid[f"{model}:{row}:{lam:g}"] = {**info, **self.hits(str(path), "calm")}
         report["lam_grid"] = grid
 
-        # 2. the selection rules (λ from the grid of one held-out sweep per law)
+        # 2. the selection rules (λ from the grid of one held-out sweep per law; the sweep
+        # holds every rule's held-out error, so one auto fit per law serves all rules)
         rules: dict[str, Any] = {}
         for model, extra in (("linear", {}), ("kernel", KERNEL)):
             for row in ROWS:
@@ -255,6 +262,12 @@ class Study:
                         **self.hits(str(path), comp),
                     }
         report["rules"] = rules
+        _, ks = self.law("single", **KERNEL)
+        report["kernel_single_grid"] = {
+            "lam": ks["grid_lam_grid"],
+            "task": ks["grid_task_error"][0],
+            "joint": ks["grid_joint_error"][0],
+        }
 
         # 3. scalings (λ by the default rule)
         scal: dict[str, Any] = {}
@@ -322,7 +335,7 @@ def markdown(rep: dict[str, Any]) -> str:
         lines.append("")
     for model in ("linear", "kernel"):
         lines += [
-            f"### Selection rules at {comp} ({model} laws, whitened)",
+            f"### Selection rules at {comp} ({model} laws, whitened): λ each rule chooses",
             "",
             "| law | " + " | ".join(f"{r}: λ, hits" for r in RULES) + " |",
             "| --- | " + " | ".join("---" for _ in RULES) + " |",
@@ -342,21 +355,41 @@ def markdown(rep: dict[str, Any]) -> str:
             + " |"
         )
         lines.append("")
-    lines += [
-        "",
-        f"### Feature scalings at {comp} (linear, λ by the task rule)",
-        "",
-        "| law | " + " | ".join(SCALINGS) + " |",
-        "| --- | " + " | ".join("---" for _ in SCALINGS) + " |",
-    ]
-    for row in ROWS:
-        cells = []
-        for sc in SCALINGS:
-            r = rep["scalings"][f"{sc}:{row}"]
-            cells.append(f"{cell_cl(r)} (held-out {r['task_error']:.2f}, λ {r['lam']:g})")
-        lines.append(f"| {short(row)} | " + " | ".join(cells) + " |")
-    sm = {sc: np.mean([rep["scalings"][f"{sc}:{row}"]["mean"] for row in ROWS]) for sc in SCALINGS}
-    lines.append("| mean over the 7 laws | " + " | ".join(f"{sm[s]:.1f}" for s in SCALINGS) + " |")
+    ks = rep.get("kernel_single_grid")
+    if ks:
+        lines += [
+            "### Held-out errors of the kernel single model over the λ grid",
+            "",
+            "| λ | " + " | ".join(f"{x:g}" for x in ks["lam"]) + " |",
+            "| --- | " + " | ".join("---" for _ in ks["lam"]) + " |",
+            "| task | " + " | ".join(f"{x:.3f}" for x in ks["task"]) + " |",
+            "| joint | " + " | ".join(f"{x:.3f}" for x in ks["joint"]) + " |",
+            "",
+        ]
+    for lv in (comp, rep["harder_level"]):
+        lines += [
+            "",
+            f"### Feature scalings at {lv} (linear, λ by the default rule)",
+            "",
+            "Cells: hits [95 % interval] · closed-loop task-space error (held-out task-space "
+            "error, λ).",
+            "",
+            "| law | " + " | ".join(SCALINGS) + " |",
+            "| --- | " + " | ".join("---" for _ in SCALINGS) + " |",
+        ]
+        for row in ROWS:
+            cells = []
+            for sc in SCALINGS:
+                r = rep["scalings"][f"{sc}:{row}:{lv}"]
+                cells.append(f"{cell_cl(r)} ({r['task_error']:.2f}, λ {r['lam']:g})")
+            lines.append(f"| {short(row)} | " + " | ".join(cells) + " |")
+        sm = {
+            sc: np.mean([rep["scalings"][f"{sc}:{row}:{lv}"]["mean"] for row in ROWS])
+            for sc in SCALINGS
+        }
+        lines.append(
+            "| mean over the 7 laws | " + " | ".join(f"{sm[s_]:.1f}" for s_ in SCALINGS) + " |"
+        )
     for model in ("linear", "kernel"):
         lines += [
             "",

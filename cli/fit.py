@@ -100,13 +100,15 @@ _OPTIONS: list[Callable[[Any], Any]] = [
     ),
     click.option(
         "--rule",
-        type=click.Choice(["task", "task-priority", "joint"]),
-        default="task",
+        type=click.Choice(["joint", "task", "task-priority"]),
+        default="joint",
         show_default=True,
-        help="Selection rule of 'auto', on held-out variants (k-fold). task: the composed "
-        "law's task-space error RMS(J_j u + dJ_j qd - xdd_j) / RMS(xdd_j), mean over every "
-        "primitive's data and every task; task-priority: tasks weighted by rank; joint: "
-        "|sum du - (u - u0)| / |u - u0|.",
+        help="Selection rule of 'auto', on held-out variants (k-fold over recorded variants). "
+        "joint: the composed law's |sum du - (u - u0)| / |u - u0|, which also sees the null "
+        "space; task: its task-space error RMS(J_j u + dJ_j qd - xdd_j) / RMS(xdd_j), mean "
+        "over every primitive's data and every task; task-priority: tasks weighted by rank. "
+        "joint chose as well as task for every linear law in closed loop and better for "
+        "kernel laws (docs/study.md).",
     ),
     click.option(
         "--bandwidth",
@@ -221,10 +223,11 @@ def fit(demos: Path, order: str | None, output: Path, force: bool, **opts: Any) 
 
     Levels are learned lowest priority first; each learns the offset of its primitive's
     commands from the levels below, weighted by exp(-alpha u'Nu).  With the defaults,
-    lambda is chosen by one rule applied alike to every law (--rule task: the composed
-    law's held-out task-space error over every primitive's data and every task).  The
-    law file keeps the sweep and the held-out errors per primitive and task, which this
-    command prints (`prioctl inspect LAW` shows them again).
+    lambda is chosen by one rule applied alike to every law (--rule joint: the composed
+    law's held-out error over every primitive's data).  Every fit also measures the
+    composed law's held-out task-space error per primitive and task; the law file keeps
+    it and the sweep, and this command prints them (`prioctl inspect LAW` shows them
+    again).
     """
     from prioctl.io.atomic import check_writable
     from prioctl.laws.fit import fit_law

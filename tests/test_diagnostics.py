@@ -102,12 +102,12 @@ def test_diagnostics_are_stored_printed_and_inspected(
     assert res.exit_code == 0, res.output
     law = load_law(out)
     diag = law.meta["diagnostics"]
-    assert law.meta["rule"] == "task" and law.meta["scaling"] == "whitened"
+    assert law.meta["rule"] == "joint" and law.meta["scaling"] == "whitened"
     assert f"mean {diag.mean:.3f}" in res.output
     sel = law.meta["selection"]
-    # the default rule: λ at the minimum of the held-out task-space error
-    assert law.meta["lam"] == sel["lam_grid"][int(np.argmin(sel["task_error"][0]))]
-    np.testing.assert_allclose(sel["cv_error"], sel["task_error"])
+    # the default rule: λ at the minimum of the held-out joint-space error
+    assert law.meta["lam"] == sel["lam_grid"][int(np.argmin(sel["joint_error"][0]))]
+    np.testing.assert_allclose(sel["cv_error"], sel["joint_error"])
     res = CliRunner().invoke(cli, ["inspect", str(out)])
     assert res.exit_code == 0 and f"mean {diag.mean:.3f}" in res.output
     assert "data \\ task" in res.output

@@ -594,7 +594,7 @@ def fit_law(
             (default: the preset's order).  The single model uses the union of these
             primitives' data (and the order for the ``task-priority`` rule only).
         settings: every fit option (:class:`~prioctl.laws.settings.FitSettings`; default:
-            its defaults: linear, whitened scaling, ``lam="auto"`` by the ``task`` rule).
+            its defaults: linear, whitened scaling, ``lam="auto"`` by the ``joint`` rule).
         validate: check the demonstrations file against its layout first.
         progress: a progress bar over the held-out fits (default: when stderr is a
             terminal).

@@ -44,17 +44,25 @@ SCALINGS: tuple[str, ...] = ("whitened", "shared", "per-level", "none")
 - ``none``: raw features (λ in raw units).
 """
 
-RULES: tuple[str, ...] = ("task", "task-priority", "joint")
+RULES: tuple[str, ...] = ("joint", "task", "task-priority")
 """Selection rules of ``lam="auto"`` / ``alpha="auto"`` (all on held-out variants):
 
-- ``task`` (default): the composed law's task-space acceleration error
-  ‖J_j u + J̇_j q̇ − ẍ_j‖, RMS over the held-out samples of primitive i, relative to the RMS of
-  ẍ_j in primitive j's own demonstrations, averaged over every primitive i and task j.
+- ``joint`` (default): the composed law's joint-space error ‖Σ_n Δu_n − (u − u₀)‖ / ‖u − u₀‖,
+  averaged over primitives (prioctl 0.1's measure; its squares are now pooled over the
+  folds instead of averaging the folds' ratios).  It sees what the law does in the null
+  space of the tasks as well.
+- ``task``: the composed law's task-space acceleration error ‖J_j u + J̇_j q̇ − ẍ_j‖, RMS over
+  the held-out samples of primitive i, relative to the RMS of ẍ_j in primitive j's own
+  demonstrations, averaged over every primitive i and task j.  Blind to the null space.
 - ``task-priority``: the same, task j weighted by its rank (N for the highest priority,
   1 for the lowest).
-- ``joint``: the joint-space error ‖Σ_n Δu_n − (u − u₀)‖ / ‖u − u₀‖ averaged over primitives
-  (prioctl 0.1's measure; its squares are now pooled over the folds instead of averaging
-  the folds' ratios).
+
+Which is the default was decided in closed loop (``benchmarks/study_laws.py``,
+``docs/study.md``): at the comparison level both chose equally well for the linear laws,
+but for the kernel single model the task rule chose a nearly interpolating λ = 1e-5 whose
+held-out task error was the lowest of the grid while its null-space commands were off
+(joint error 0.16 against 0.10 at λ = 1e-2); it scored about 1 hit where λ = 1e-2 (the
+joint rule's choice) scored the cap.
 """
 
 RULE_TEXT: dict[str, str] = {
@@ -114,7 +122,7 @@ class FitSettings:
         metric: N: ``"identity"``, ``"inertia"`` (M(q)) or ``"inverse-inertia"``.
         single: fit the single model of Table I (one regression on the union, no hierarchy).
         scaling: feature scaling, one of :data:`SCALINGS` (default ``"whitened"``).
-        rule: selection rule of ``"auto"``, one of :data:`RULES` (default ``"task"``).
+        rule: selection rule of ``"auto"``, one of :data:`RULES` (default ``"joint"``).
         bandwidth: RBF bandwidth b > 0 in scaled units; None: the median heuristic.
         max_support: kernel levels train on at most this many samples (seeded subsample).
         folds: k ≥ 2 of the k-fold over recorded variants (selection and diagnostics).
@@ -131,7 +139,7 @@ class FitSettings:
     metric: str = "identity"
     single: bool = False
     scaling: str = "whitened"
-    rule: str = "task"
+    rule: str = "joint"
     bandwidth: float | None = None
     max_support: int | None = None
     folds: int = 5
