@@ -10,7 +10,7 @@ Parts (each a table in the report):
 0. the oracle at every level; the comparison level is chosen by a rule that does not look at
    the learned laws: the hardest level of the preset's ladder at which the oracle keeps at
    least 90 % of the cap.
-1. a λ grid at ``calm`` (linear laws, and ``linear+rbf`` kernel laws), scaling ``whitened``.
+1. a λ grid at ``calm`` (linear laws, and ``linear+rbf`` kernel laws), the default scaling.
 2. the selection rules: λ chosen by each rule (``task``, ``task-priority``, ``joint``) from
    one held-out sweep per law, evaluated at the comparison level.
 3. the feature scalings (``whitened``, ``shared``, ``per-level``, ``none``), λ by the default
@@ -144,6 +144,7 @@ class Study:
         settings = {"scaling": default.scaling, **settings}
         if "lam" not in settings:  # the rule matters only when λ is chosen
             settings = {"rule": default.rule, **settings}
+        # files fitted before the default became "shared" carry no scaling in their names
         named = {k: v for k, v in settings.items() if not (k == "scaling" and v == "whitened")}
         tag = "_".join(f"{k}-{v}" for k, v in sorted(named.items()))
         name = f"{row.replace(',', '-')}__{tag or 'default'}.h5".replace("+", "p")
@@ -224,7 +225,15 @@ class Study:
         a = self.args
         ev = load_preset("bouncing").evaluation
         levels = [*ev.ladder, *(n for n in ev.levels if n not in ev.ladder)]
-        report: dict[str, Any] = {"episodes": a.episodes, "cap": a.cap, "seed": a.seed}
+        from prioctl.laws.settings import FitSettings
+
+        report: dict[str, Any] = {
+            "episodes": a.episodes,
+            "cap": a.cap,
+            "seed": a.seed,
+            "scaling": FitSettings().scaling,
+            "rule": FitSettings().rule,
+        }
         oracle = {lv: self.hits("oracle", lv) for lv in levels}
         report["oracle"] = oracle
         keep = [lv for lv in ev.ladder if oracle[lv]["mean"] >= 0.9 * a.cap]
@@ -269,14 +278,15 @@ class Study:
             "joint": ks["grid_joint_error"][0],
         }
 
-        # 3. scalings (λ by the default rule)
+        # 3. scalings (λ by the default rule), at the comparison level and the next rung
+        harder = ev.ladder[min(ev.ladder.index(comp) + 1, len(ev.ladder) - 1)]
+        report["harder_level"] = harder
         scal: dict[str, Any] = {}
         for scaling in SCALINGS:
             for row in ROWS:
-                path, info = self.law(
-                    row, **({} if scaling == "whitened" else {"scaling": scaling})
-                )
-                scal[f"{scaling}:{row}"] = {**info, **self.hits(str(path), comp)}
+                path, info = self.law(row, scaling=scaling)
+                for lv in (comp, harder):
+                    scal[f"{scaling}:{row}:{lv}"] = {**info, **self.hits(str(path), lv)}
         report["scalings"] = scal
 
         # 4. the default laws at every level
@@ -321,7 +331,7 @@ def markdown(rep: dict[str, Any]) -> str:
     for model in ("linear", "kernel"):
         lams = sorted({float(k.split(":")[2]) for k in rep["lam_grid"] if k.startswith(model)})
         lines += [
-            f"### λ grid at calm, {model} laws (scaling whitened)",
+            f"### λ grid at calm, {model} laws (scaling {rep['scaling']})",
             "",
             "| law | " + " | ".join(f"λ={x:g}" for x in lams) + " |",
             "| --- | " + " | ".join("---" for _ in lams) + " |",
@@ -335,7 +345,8 @@ def markdown(rep: dict[str, Any]) -> str:
         lines.append("")
     for model in ("linear", "kernel"):
         lines += [
-            f"### Selection rules at {comp} ({model} laws, whitened): λ each rule chooses",
+            f"### Selection rules at {comp} ({model} laws, scaling {rep['scaling']}): "
+            "λ each rule chooses",
             "",
             "| law | " + " | ".join(f"{r}: λ, hits" for r in RULES) + " |",
             "| --- | " + " | ".join("---" for _ in RULES) + " |",

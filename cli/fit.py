@@ -90,13 +90,14 @@ _OPTIONS: list[Callable[[Any], Any]] = [
     ),
     click.option(
         "--scaling",
-        type=click.Choice(["whitened", "shared", "per-level", "none"]),
-        default="whitened",
+        type=click.Choice(["shared", "whitened", "per-level", "none"]),
+        default="shared",
         show_default=True,
-        help="Feature scaling before lam acts. whitened: every level's features standardized "
-        "and decorrelated over the union of ALL primitives' demonstrations, so a direction "
-        "one primitive's data do not move is restrained, not extrapolated; shared: the union, "
-        "standardized only; per-level: each level's own data (prioctl 0.1); none: raw.",
+        help="Feature scaling before lam acts. shared: every level's features standardized "
+        "over the union of ALL primitives' demonstrations, so a joint one primitive's data "
+        "barely move is restrained, not extrapolated on the others' states; whitened: the "
+        "union, also decorrelated (lowest held-out error, fewer hits in closed loop); "
+        "per-level: each level's own data (prioctl 0.1); none: raw.",
     ),
     click.option(
         "--rule",

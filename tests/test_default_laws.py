@@ -32,7 +32,7 @@ def test_each_order_with_the_defaults_does_its_tasks(
     study: dict[str, Any], order: str, tmp_path: Path
 ) -> None:
     law = fit_law(study["demos"], order)
-    assert law.meta["lam_rule"] != "given" and law.meta["scaling"] == "whitened"
+    assert law.meta["lam_rule"] != "given" and law.meta["scaling"] == "shared"
     ratio = law.meta["diagnostics"].mean / study["single"].meta["diagnostics"].mean
     assert ratio <= 2.5, ratio
     res = evaluate(law.save(tmp_path / "law.h5"), episodes=EPISODES, cap=CAP, seed=SEED, jobs=2)

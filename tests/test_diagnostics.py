@@ -102,7 +102,7 @@ def test_diagnostics_are_stored_printed_and_inspected(
     assert res.exit_code == 0, res.output
     law = load_law(out)
     diag = law.meta["diagnostics"]
-    assert law.meta["rule"] == "joint" and law.meta["scaling"] == "whitened"
+    assert law.meta["rule"] == "joint" and law.meta["scaling"] == "shared"
     assert f"mean {diag.mean:.3f}" in res.output
     sel = law.meta["selection"]
     # the default rule: λ at the minimum of the held-out joint-space error

@@ -424,4 +424,5 @@ def test_kernel_control_far_outside_the_data_matches_the_batch_path(demos: Path)
         ref = law.control_batch(q0[None], qd[None], {k: v[None] for k, v in xdd.items()})[0]
         got = law.control(q0, qd, xdd)
         assert np.all(np.isfinite(got))
-        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-6)
+        # float32 RBF part: round-off relative to the command's size, not to each entry
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5 * np.abs(ref).max())

@@ -53,9 +53,9 @@ def test_the_committed_law1_file_loads_and_runs_as_its_arrays_say() -> None:
     "settings",
     [
         FitSettings(lam=1.0),
-        FitSettings(lam=1.0, scaling="shared", rule="joint"),
-        FitSettings(lam=1.0, model="kernel", max_support=300),
-        FitSettings(lam=1.0, model="kernel", kernel="rbf", max_support=300, scaling="shared"),
+        FitSettings(lam=1.0, scaling="whitened", rule="task"),
+        FitSettings(lam=1.0, model="kernel", max_support=300, scaling="whitened"),
+        FitSettings(lam=1.0, model="kernel", kernel="rbf", max_support=300),
         FitSettings(lam=1.0, single=True, model="kernel", max_support=300),
     ],
 )
@@ -89,7 +89,7 @@ def test_law2_round_trip_keeps_commands_scaling_rule_and_diagnostics(
 
 def test_fit_settings_refuse_bad_values_before_any_data_is_read(tmp_path: Path) -> None:
     for kw, match in (
-        ({"scaling": "global"}, r"Unknown scaling 'global'.*'whitened'"),
+        ({"scaling": "global"}, r"Unknown scaling 'global'.*'shared'"),
         ({"rule": "hits"}, r"Unknown rule 'hits'.*'task'"),
         ({"lam": -1.0}, r"'lam' parameter"),
         ({"alpha": 0.0}, r"'alpha' parameter"),

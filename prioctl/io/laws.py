@@ -78,7 +78,7 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
         g.attrs["primitive_dims"] = np.asarray(list(law.primitives.values()), dtype=np.int64)
         for key in ("model", "kernel", "regularizer", "metric", "alpha_mode", "lam_rule"):
             g.attrs[key] = str(meta.get(key, ""))
-        g.attrs["scaling"] = str(meta.get("scaling", "whitened"))
+        g.attrs["scaling"] = str(meta.get("scaling", "shared"))
         g.attrs["rule"] = str(meta.get("rule", "task"))
         g.attrs["folds"] = np.int64(meta.get("folds", 5))
         g.attrs["single"] = np.bool_(meta.get("single", False))

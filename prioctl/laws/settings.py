@@ -26,17 +26,21 @@ REGULARIZERS: tuple[str, ...] = ("rwr", "crkr")
 METRICS: tuple[str, ...] = ("identity", "inertia", "inverse-inertia")
 ALPHA_MODES: tuple[str, ...] = ("relative", "absolute")
 
-SCALINGS: tuple[str, ...] = ("whitened", "shared", "per-level", "none")
+SCALINGS: tuple[str, ...] = ("shared", "whitened", "per-level", "none")
 """How features are scaled before the ridge penalty λ‖θ‖² acts on them.
 
-- ``whitened`` (default): the scaler of every level (and of the single model) comes from the
-  union of all primitives' demonstrations: its features are standardized with the union's
-  column means and standard deviations and then whitened with C^(-1/2), C the union's
-  correlation matrix of those columns.  The ridge penalty λ‖θ_z‖² is then λ θᵀ Σ θ with Σ
-  the union's covariance: a direction of the state that primitive i's data do not move but
-  the others' do is restrained by λ instead of extrapolated, also when it is a combination of
-  joints that each move (a per-column scale cannot see that).
-- ``shared``: the same union, standardization only (a diagonal Σ).
+- ``shared`` (default): the scaler of every level (and of the single model) comes from the
+  union of all primitives' demonstrations: each column of the level's features
+  [ẍ_j, q̇, q, 1] is standardized with the union's mean and standard deviation.  A joint that
+  barely moves in one primitive's data keeps the scale it has over all of them, so λ
+  restrains its coefficient instead of letting the level extrapolate on the others' states.
+- ``whitened``: the same union, and then decorrelated with C^(-1/2), C the union's
+  correlation matrix of the level's columns, so that the penalty is λ θᵀΣθ with Σ the
+  union's covariance (a combination of joints that each move, but not together, is
+  restrained too).  It has the lowest held-out task-space error of the four, but in closed
+  loop it scored fewer hits than ``shared`` at the comparison level and the next harder one
+  (``docs/study.md``); a likely reason: it trusts the directions in which the
+  demonstrations vary little, and the closed loop leaves them.
 - ``per-level``: each level standardized on its own primitive's data (prioctl 0.1's
   behaviour, files of format ``law/1``).  A joint that barely moves in primitive i's
   demonstrations is blown up to unit variance, λ no longer restrains it, and the level
@@ -121,7 +125,7 @@ class FitSettings:
         alpha_mode: ``"relative"`` (α / mean(ûᵀNû) per level) or ``"absolute"``.
         metric: N: ``"identity"``, ``"inertia"`` (M(q)) or ``"inverse-inertia"``.
         single: fit the single model of Table I (one regression on the union, no hierarchy).
-        scaling: feature scaling, one of :data:`SCALINGS` (default ``"whitened"``).
+        scaling: feature scaling, one of :data:`SCALINGS` (default ``"shared"``).
         rule: selection rule of ``"auto"``, one of :data:`RULES` (default ``"joint"``).
         bandwidth: RBF bandwidth b > 0 in scaled units; None: the median heuristic.
         max_support: kernel levels train on at most this many samples (seeded subsample).
@@ -138,7 +142,7 @@ class FitSettings:
     alpha_mode: str = "relative"
     metric: str = "identity"
     single: bool = False
-    scaling: str = "whitened"
+    scaling: str = "shared"
     rule: str = "joint"
     bandwidth: float | None = None
     max_support: int | None = None

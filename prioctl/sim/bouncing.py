@@ -235,7 +235,12 @@ class BouncingEpisode:
         )
 
     def _kick(self, draw: tuple[float, float, float], level: DisturbanceLevel) -> None:
-        """Apply one hit's disturbance to the ball that just left the racket."""
+        """Apply one hit's disturbance to the ball that just left the racket.
+
+        The racket's velocity is its centre's (the site's); the contact point is within
+        the ball's few centimetres of it, and the racket turns slowly, so the rotation's
+        share of the contact point's velocity is left out.
+        """
         sim, robot = self.sim, self.robot
         kin = robot.site_kinematics(sim.q, sim.qd)
         n = kin.pose[:3, 2].copy()
