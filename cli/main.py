@@ -44,6 +44,7 @@ def _register() -> None:
     from .inspect_file import inspect_file
     from .record import record
     from .robot import robot
+    from .search import search_cmd
 
     cli.add_command(robot)
     cli.add_command(record)
@@ -51,6 +52,7 @@ def _register() -> None:
     cli.add_command(eval_cmd)
     cli.add_command(validate)
     cli.add_command(inspect_file)
+    cli.add_command(search_cmd)
 
 
 _register()

@@ -30,6 +30,9 @@ _LAZY = {
     "load_law": ("prioctl.io.laws", "load_law"),
     "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
     "evaluate": ("prioctl.evaluate", "evaluate"),
+    "search": ("prioctl.ordering", "search"),
+    "SearchResult": ("prioctl.ordering", "SearchResult"),
+    "FitSettings": ("prioctl.laws.settings", "FitSettings"),
 }
 
 
@@ -55,12 +58,14 @@ except PackageNotFoundError:  # running from a source tree without installing
 
 __all__ = [
     "Demos",
+    "FitSettings",
     "InvalidParameterError",
     "ModelError",
     "Preset",
     "PresetError",
     "PrioctlError",
     "PrioritizedLaw",
+    "SearchResult",
     "ShapeMismatchError",
     "UnknownNameError",
     "__version__",
@@ -70,5 +75,6 @@ __all__ = [
     "load_law",
     "load_preset",
     "record",
+    "search",
     "validate_file",
 ]

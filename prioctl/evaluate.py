@@ -63,25 +63,47 @@ def _start_method() -> str:
 
 
 class ProcessExecutor:
-    """A pool of ``jobs`` worker processes (spawned, so no state leaks between runs)."""
+    """A pool of ``jobs`` worker processes (spawned, so no state leaks between runs).
+
+    Each ``map`` starts and stops its own pool; inside ``with ProcessExecutor(jobs) as ex:``
+    one pool serves every ``map`` (a search evaluates many laws: the workers start once).
+    """
 
     def __init__(self, jobs: int, progress: Callable[[int], None] | None = None) -> None:
         self.jobs = jobs
         self.progress = progress
+        self._pool: Any = None
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def _new_pool(self) -> Any:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = mp.get_context(_start_method())
-        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx) as pool:
-            futures = [pool.submit(fn, it) for it in items]
-            out = []
-            for f in futures:
-                out.append(f.result())
-                if self.progress is not None:
-                    self.progress(1)
-            return out
+        return ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx)
+
+    def __enter__(self) -> ProcessExecutor:
+        self._pool = self._new_pool()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        if self._pool is not None:
+            return self._collect(self._pool, fn, items)
+        with self._new_pool() as pool:
+            return self._collect(pool, fn, items)
+
+    def _collect(self, pool: Any, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        futures = [pool.submit(fn, it) for it in items]
+        out = []
+        for f in futures:
+            out.append(f.result())
+            if self.progress is not None:
+                self.progress(1)
+        return out
 
 
 @dataclass(frozen=True)

@@ -93,3 +93,26 @@ def _fsync_dir(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def check_output_dir(path: Path) -> None:
+    """Fail early, before any work, when the folder ``path`` cannot be created or written
+    into (nothing is created here)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"Output {path} is a file, not a folder; give a folder name")
+    probe_dir = path
+    while not probe_dir.exists():  # the nearest ancestor that exists
+        if probe_dir.parent == probe_dir:
+            break
+        probe_dir = probe_dir.parent
+    if not probe_dir.is_dir():
+        raise OutputPathError(f"Cannot create {path}: {probe_dir} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".prioctl.", suffix=".probe", dir=probe_dir)
+    except OSError as exc:
+        raise OutputPathError(
+            f"Cannot write into {path}: folder {probe_dir} is not writable ({exc.strerror})"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)

@@ -147,6 +147,72 @@ class _Problem:
         return [slice(int(x), int(y)) for x, y in itertools.pairwise(b)]
 
 
+class LevelCache:
+    """Fitted levels shared by the fits of one search (Algorithm 1 is bottom-up).
+
+    A level depends only on its primitive, the ordered primitives below it, λ, α and the
+    data it is fitted on (all samples, or the training part of one held-out fold), so
+    orders that share a bottom share those levels.  The cache belongs to one set of
+    demonstrations and one :class:`FitSettings`; ``fits`` counts the levels actually
+    fitted, ``"final"`` (on all samples) and ``"cv"`` (the held-out folds) apart, and
+    ``reused`` the lookups it answered.
+    """
+
+    def __init__(self) -> None:
+        self._levels: dict[tuple[Any, ...], Level] = {}
+        self.fits: dict[str, int] = {"final": 0, "cv": 0}
+        self.reused: dict[str, int] = {"final": 0, "cv": 0}
+
+    def lookup(self, key: tuple[Any, ...], fold: int | None) -> Level | None:
+        lev = self._levels.get(key)
+        if lev is not None:
+            self.reused["final" if fold is None else "cv"] += 1
+        return lev
+
+    def store(self, key: tuple[Any, ...], fold: int | None, lev: Level) -> None:
+        self._levels[key] = lev
+        self.fits["final" if fold is None else "cv"] += 1
+
+    @property
+    def level_fits(self) -> int:
+        """Levels fitted, final and cross-validation together."""
+        return self.fits["final"] + self.fits["cv"]
+
+
+def _reorder(problem: _Problem, seq: tuple[str, ...]) -> _Problem:
+    """The same data laid out for another order of the same primitives: the columns of
+    V, the rows of J and J̇q̇ and ``xdd_rms`` permuted, so that every array equals what
+    :func:`_problem` builds for ``seq`` (without recomputing the kinematics)."""
+    if seq == problem.order:
+        return problem
+    old = list(problem.dims)
+    offsets = np.cumsum((0, *problem.dims.values()))
+    rows = np.concatenate(
+        [np.arange(offsets[old.index(n)], offsets[old.index(n) + 1]) for n in seq]
+    )
+    cols = np.concatenate([rows, np.arange(problem.m, problem.m + 2 * problem.nv + 1)])
+    data = {
+        n: PrimitiveData(
+            name=d.name,
+            V=np.ascontiguousarray(d.V[:, cols]),
+            target=d.target,
+            u0=d.u0,
+            variant=d.variant,
+            metric_weight=d.metric_weight,
+            jac=np.ascontiguousarray(d.jac[:, rows]),
+            drift=np.ascontiguousarray(d.drift[:, rows]),
+        )
+        for n, d in ((n, problem.data[n]) for n in seq)
+    }
+    return _Problem(
+        order=seq,
+        dims={n: problem.dims[n] for n in seq},
+        data=data,
+        xdd_rms=problem.xdd_rms[[old.index(n) for n in seq]],
+        nv=problem.nv,
+    )
+
+
 def _metric_matrices(robot: Any, q: FloatArray, metric: str) -> FloatArray | None:
     if metric == "identity":
         return None
@@ -221,7 +287,9 @@ def _level_scalers(
         return None
     levels = [tuple(problem.dims)] if len(problem.dims) > 1 else []
     levels += [(n,) for n in problem.order]
-    union = np.concatenate([d.V for d in data.values()])
+    # rows in a fixed order (by name), so that every order of the same primitives gets the
+    # same scaler, bit for bit
+    union = np.concatenate([data[n].V for n in sorted(data)])
     out: dict[tuple[str, ...], _Scaler] = {}
     for inputs in levels:
         cols = union[:, problem.index(inputs)]
@@ -341,22 +409,37 @@ def _fit_levels(
     cfg: FitSettings,
     lam: float,
     alpha: float,
+    cache: LevelCache | None = None,
+    fold: int | None = None,
 ) -> list[Level]:
-    """Every level of the law (highest priority first) on ``data``."""
-    scalers = _level_scalers(problem, data, cfg.scaling)
+    """Every level of the law (highest priority first) on ``data`` (all samples, or the
+    training part of held-out fold ``fold``), through ``cache`` when given: a level is
+    keyed by its primitive, the primitives below it (lowest first), λ, α and the fold."""
+    memo: list[dict[tuple[str, ...], _Scaler] | None] = []
 
     def scaler(inputs: tuple[str, ...]) -> _Scaler | None:
+        if not memo:  # only when a level is fitted (not when every level comes cached)
+            memo.append(_level_scalers(problem, data, cfg.scaling))
+        scalers = memo[0]
         return None if scalers is None else scalers[inputs]
 
+    def fit_one(
+        name: str, inputs: tuple[str, ...], lower: list[tuple[Level, NDArray[np.intp]]]
+    ) -> Level:
+        key = (name, inputs, tuple(lev.name for lev, _ in lower), float(lam), float(alpha), fold)
+        lev = None if cache is None else cache.lookup(key, fold)
+        if lev is None:
+            parts = [data[n] for n in problem.order] if cfg.single else [data[name]]
+            lev = _fit_level(problem, name, inputs, parts, lower, cfg, lam, alpha, scaler(inputs))
+            if cache is not None:
+                cache.store(key, fold, lev)
+        return lev
+
     if cfg.single:
-        names = tuple(problem.dims)
-        parts = [data[n] for n in problem.order]
-        return [_fit_level(problem, "single", names, parts, [], cfg, lam, alpha, scaler(names))]
+        return [fit_one("single", tuple(problem.dims), [])]
     fitted: list[tuple[Level, NDArray[np.intp]]] = []  # lowest priority first
     for name in reversed(problem.order):
-        lev = _fit_level(
-            problem, name, (name,), [data[name]], fitted, cfg, lam, alpha, scaler((name,))
-        )
+        lev = fit_one(name, (name,), fitted)
         fitted.append((lev, problem.index(lev.inputs)))
     return [lev for lev, _ in fitted[::-1]]
 
@@ -436,6 +519,7 @@ def _held_out(
     lam: float,
     alpha: float,
     tick: Callable[[], None] | None = None,
+    cache: LevelCache | None = None,
 ) -> TaskSpaceErrors:
     """Task- and joint-space errors of the composed law on held-out variants: k-fold over
     the recorded variants (variant index mod k), each sample predicted by the law fitted
@@ -448,7 +532,7 @@ def _held_out(
         test = {n: d.subset(d.variant % k == f) for n, d in problem.data.items()}
         if any(t.n == 0 for t in test.values()) or any(t.n == 0 for t in train.values()):
             continue
-        sums.add(problem, _fit_levels(problem, train, cfg, lam, alpha), test)
+        sums.add(problem, _fit_levels(problem, train, cfg, lam, alpha, cache, f), test)
         used += 1
         if tick is not None:
             tick()
@@ -594,7 +678,7 @@ def fit_law(
             (default: the preset's order).  The single model uses the union of these
             primitives' data (and the order for the ``task-priority`` rule only).
         settings: every fit option (:class:`~prioctl.laws.settings.FitSettings`; default:
-            its defaults: linear, whitened scaling, ``lam="auto"`` by the ``joint`` rule).
+            its defaults: linear, shared scaling, ``lam="auto"`` by the ``joint`` rule).
         validate: check the demonstrations file against its layout first.
         progress: a progress bar over the held-out fits (default: when stderr is a
             terminal).
@@ -623,6 +707,14 @@ def _fit(
     validate: bool,
     progress: bool | None,
 ) -> PrioritizedLaw:
+    problem = _prepare(demos, order, cfg, validate=validate)
+    return _fit_problem(demos, problem, cfg, progress=progress)
+
+
+def _prepare(
+    demos: Demos, order: Sequence[str] | str | None, cfg: FitSettings, *, validate: bool
+) -> _Problem:
+    """Validate the file and the order, and gather the fit's data (with the kinematics)."""
     if validate:
         from prioctl.io.layout import InvalidFileError, load_layout, require_valid
 
@@ -633,6 +725,21 @@ def _fit(
     seq = _check_order(order, demos)
     problem = _problem(demos, seq, cfg.metric)
     _check_sizes(problem, cfg.single)
+    return problem
+
+
+def _fit_problem(
+    demos: Demos,
+    problem: _Problem,
+    cfg: FitSettings,
+    *,
+    progress: bool | None,
+    cache: LevelCache | None = None,
+    demos_sha256: str | None = None,
+) -> PrioritizedLaw:
+    """Select λ/α on held-out folds (when asked), fit the law on all data, and measure it;
+    every level through ``cache`` when given (a search's orders share it)."""
+    seq = problem.order
     lams, alphas = cfg.lam_candidates, cfg.alpha_candidates
     searched = len(lams) > 1 or len(alphas) > 1
     bar = None
@@ -651,7 +758,7 @@ def _fit(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if searched:
-            grid = [[_held_out(problem, cfg, lv, a, tick) for lv in lams] for a in alphas]
+            grid = [[_held_out(problem, cfg, lv, a, tick, cache) for lv in lams] for a in alphas]
             scores = np.array([[e.score(cfg.rule) for e in row] for row in grid])
             best = np.where(np.isfinite(scores), scores, np.inf)
             ia, il = np.unravel_index(int(np.argmin(best)), scores.shape)
@@ -660,7 +767,7 @@ def _fit(
         else:
             lam, alpha = lams[0], alphas[0]
             try:
-                diagnostics = _held_out(problem, cfg, lam, alpha, tick)
+                diagnostics = _held_out(problem, cfg, lam, alpha, tick, cache)
             except FitError as exc:  # λ and α given: the law does not need the folds
                 warnings.warn(f"no held-out diagnostics: {exc}", RuntimeWarning, stacklevel=2)
                 diagnostics = None
@@ -670,7 +777,7 @@ def _fit(
     _pass_on(caught, quiet=searched)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        levels = _fit_levels(problem, problem.data, cfg, lam, alpha)
+        levels = _fit_levels(problem, problem.data, cfg, lam, alpha, cache)
     _pass_on(caught, quiet=False)
     selection: dict[str, Any] = {}
     if searched:
@@ -702,7 +809,7 @@ def _fit(
         "diagnostics": diagnostics,
         "folds": cfg.folds,
         "created_utc": str(demos._f.attrs.get("created_utc", "")),
-        "demos_sha256": _file_sha256(demos.path),
+        "demos_sha256": demos_sha256 or _file_sha256(demos.path),
         "preset_name": demos.preset.name,
         "robot_mjcf": demos.robot_mjcf,
         "robot_scene": demos.scene_mjcf,

@@ -1,0 +1,125 @@
+"""``prioctl search``: which priority order of the primitives scores the most hits."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .fit import fit_options, settings_from
+
+
+@click.command("search")
+@click.argument("demos", type=click.Path(path_type=Path))
+@click.option(
+    "--strategy",
+    type=click.Choice(["exhaustive", "greedy", "screened"]),
+    default="exhaustive",
+    show_default=True,
+    help="exhaustive: all n! orders (refused above 8 primitives without --force). greedy: "
+    "build the order from the top, each position taking the primitive whose completed order "
+    "(the rest in the preset's order) scores the most hits, then swap neighbours while a "
+    "swap scores more; at most n(n+1)/2 - 1 + n(n-1) evaluations. screened: fit every order "
+    "(fits only), rank by held-out task-space error, evaluate the --top best (ours, not "
+    "the paper's).",
+)
+@click.option(
+    "--primitives",
+    default=None,
+    metavar="A,B,C",
+    help="Primitives to order (default: every recorded primitive of the preset).",
+)
+@fit_options
+@click.option(
+    "--level",
+    default=None,
+    metavar="NAME",
+    help="Level of difficulty of the evaluation (default: the preset's, calm; "
+    "`prioctl eval --list-levels`).",
+)
+@click.option("--episodes", type=int, default=20, show_default=True, help="Episodes per order.")
+@click.option(
+    "--episode-seed",
+    "episode_seed",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Seed of the episodes (default: --seed); every order sees the same episodes.",
+)
+@click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
+@click.option(
+    "--top",
+    type=int,
+    default=None,
+    help="screened: evaluate this many of the best-ranked orders [default: 3].",
+)
+@click.option("--force", is_flag=True, help="Allow exhaustive search above 8 primitives.")
+@click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Folder for search.json, search.md and the evaluated orders' laws (laws/*.h5).",
+)
+def search_cmd(
+    demos: Path,
+    strategy: str,
+    primitives: str | None,
+    level: str | None,
+    episodes: int,
+    episode_seed: int | None,
+    cap: int | None,
+    top: int | None,
+    force: bool,
+    jobs: int,
+    as_json: bool,
+    quiet: bool,
+    output: Path | None,
+    **opts: Any,
+) -> None:
+    """Search the priority orders of the primitives in DEMOS for the one with most hits.
+
+    Every order is fitted with the same fit options (those of `prioctl fit`) and
+    evaluated on the same episodes (common random numbers).  Fitted levels are shared
+    between orders with the same primitives below them (Algorithm 1 is bottom-up); the
+    count of level fits is reported.  --seed seeds every random choice, the fits' and the
+    episodes' (--episode-seed sets the episodes' apart).
+    """
+    from prioctl.ordering import save_search, search
+
+    settings = settings_from(opts)
+    if episode_seed is None:
+        episode_seed = settings.seed
+    if top is not None and top < 1:
+        raise click.BadParameter(f"expected an integer >= 1, got {top}", param_hint="--top")
+    if output is not None:
+        from prioctl.io.atomic import check_output_dir
+
+        check_output_dir(output)
+    res = search(
+        demos,
+        strategy,
+        settings,
+        primitives=primitives,
+        level=level,
+        episodes=episodes,
+        seed=episode_seed,
+        cap=cap,
+        jobs=jobs,
+        top=top,
+        force=force,
+        progress=False if quiet else None,
+    )
+    if output is not None:
+        save_search(res, output)
+    if as_json:
+        click.echo(json.dumps(res.to_dict(), ensure_ascii=False))
+    else:
+        for line in res.lines():
+            click.echo(line)
+        if output is not None:
+            click.echo(f"wrote {output / 'search.json'}, {output / 'search.md'}, {output / 'laws'}")

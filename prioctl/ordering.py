@@ -1,0 +1,516 @@
+"""Ordering search: which priority order of the primitives does the task best.
+
+The paper enumerates all orders of its three primitives by hand (Table I) and asks for
+smarter search (Sect. V).  :func:`search` fits and evaluates orders by one of three
+strategies, with one :class:`~prioctl.laws.settings.FitSettings` for every law:
+
+- ``exhaustive``: every one of the n! orders (refused above :data:`EXHAUSTIVE_LIMIT`
+  primitives unless ``force=True``).
+- ``greedy``: the order is built from the top: for each position in turn, every remaining
+  primitive is tried there, the rest completed in the preset's order, and the one whose
+  completed order scores the most hits is kept; then adjacent-swap hill climbing sweeps
+  the order, keeping a swap of neighbours whenever it scores more hits, until a sweep
+  changes nothing (at most n sweeps).  At most n(n+1)/2 − 1 + n(n−1) evaluations,
+  O(n²); an order already evaluated is not evaluated again.
+- ``screened`` (ours, not the paper's): every order is fitted, which costs fits only, and
+  ranked by the held-out task-space error of its composed law
+  (:mod:`prioctl.laws.diagnostics`); episodes go to the ``top`` best only.  Above
+  :data:`SCREEN_LIMIT` primitives the ranking runs over greedy's neighbourhood instead,
+  with the held-out error as greedy's score.
+
+Algorithm 1 is bottom-up: a level depends only on its primitive and the ordered primitives
+below it.  Fitted levels are cached by that sequence (and λ, α and the held-out fold), so
+orders that share a bottom share those levels: three primitives need 3 + 6 + 6 = 15 level
+fits for all six orders instead of 18.  Every order sees the same episodes (common random
+numbers: one seed, episode k is the same throw and the same disturbances for every law).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
+
+if TYPE_CHECKING:
+    from prioctl.evaluate import Evaluation, Executor
+    from prioctl.io.demos import Demos
+    from prioctl.laws.law import PrioritizedLaw
+    from prioctl.laws.settings import FitSettings
+
+STRATEGIES: tuple[str, ...] = ("exhaustive", "greedy", "screened")
+EXHAUSTIVE_LIMIT = 8
+"""``exhaustive`` refuses more primitives than this unless forced (9! = 362 880 orders)."""
+SCREEN_LIMIT = 6
+"""``screened`` ranks all n! orders up to this many primitives (720), greedy's
+neighbourhood above."""
+DEFAULT_TOP = 3
+
+Order = tuple[str, ...]
+
+
+class SearchError(PrioctlError):
+    """A search that cannot run as asked."""
+
+
+def order_text(order: Sequence[str]) -> str:
+    """``hit⪰move⪰orient``."""
+    return "⪰".join(order)
+
+
+@dataclass
+class OrderScore:
+    """One order of a search: its fit and, when it was evaluated, its hits.
+
+    Attributes:
+        order: primitives, highest priority first.
+        lam, alpha: the hyperparameters its fit used (chosen by the rule, or given).
+        held_out: the composed law's held-out task-space error (mean over primitives and
+            tasks; a diagnostic, the score of ``screened``).
+        hits: hits per episode (None: not evaluated).
+        task_error: the closed-loop task-space error of its commands (mean over tasks).
+    """
+
+    order: Order
+    lam: float
+    alpha: float
+    held_out: float
+    hits: list[int] | None = None
+    task_error: float = float("nan")
+    law: PrioritizedLaw | None = field(default=None, repr=False)
+
+    @property
+    def evaluated(self) -> bool:
+        return self.hits is not None
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.hits)) if self.hits else float("nan")
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.hits)) if self.hits else float("nan")
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        from prioctl.evaluate import bootstrap_interval
+
+        return bootstrap_interval(self.hits or [])
+
+    def to_dict(self) -> dict[str, Any]:
+        lo, hi = self.ci95
+        return {
+            "order": list(self.order),
+            "name": order_text(self.order),
+            "lam": self.lam,
+            "alpha": self.alpha,
+            "held_out_task_error": _num(self.held_out),
+            "evaluated": self.evaluated,
+            "hits": self.hits,
+            "mean": _num(self.mean),
+            "std": _num(self.std),
+            "ci95": [_num(lo), _num(hi)],
+            "task_error": _num(self.task_error),
+        }
+
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+@dataclass
+class SearchResult:
+    """What a search found and what it spent.
+
+    Attributes:
+        strategy: ``exhaustive``, ``greedy`` or ``screened``.
+        orders: every order fitted, in the order they were first scored (evaluated ones
+            have hits).
+        best: the evaluated order with the most mean hits (ties: the lower held-out error).
+        level_fits: levels fitted on all samples (the laws), after the cache.
+        cv_level_fits: levels fitted on held-out folds (λ/α selection, diagnostics).
+        level_fits_uncached: what the final fits would have cost without the cache.
+        episodes_spent: episodes played over all evaluated orders.
+        wall_time: seconds.
+    """
+
+    strategy: str
+    level: str
+    episodes: int
+    seed: int
+    cap: int
+    orders: list[OrderScore]
+    level_fits: int
+    cv_level_fits: int
+    level_fits_uncached: int
+    wall_time: float
+    settings: dict[str, Any]
+    top: int | None = None
+
+    @property
+    def evaluated(self) -> list[OrderScore]:
+        """The evaluated orders, most hits first."""
+        ev = [o for o in self.orders if o.evaluated]
+        return sorted(ev, key=lambda o: (-o.mean, o.held_out))
+
+    @property
+    def best(self) -> OrderScore:
+        return self.evaluated[0]
+
+    @property
+    def episodes_spent(self) -> int:
+        return sum(len(o.hits or []) for o in self.orders)
+
+    def tied_with_best(self, o: OrderScore) -> bool:
+        """Whether ``o``'s 95 % interval overlaps the best order's."""
+        lo, hi = self.best.ci95
+        a, b = o.ci95
+        return not (b < lo or a > hi)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of ``prioctl search --json``."""
+        return {
+            "strategy": self.strategy,
+            "level": self.level,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "cap": self.cap,
+            "top": self.top,
+            "best": self.best.to_dict(),
+            "orders": [o.to_dict() for o in self.orders],
+            "ranking": [order_text(o.order) for o in self.evaluated],
+            "orders_fitted": len(self.orders),
+            "orders_evaluated": len(self.evaluated),
+            "level_fits": self.level_fits,
+            "cv_level_fits": self.cv_level_fits,
+            "level_fits_uncached": self.level_fits_uncached,
+            "episodes_spent": self.episodes_spent,
+            "wall_time": self.wall_time,
+            "settings": {k: _jsonable(v) for k, v in self.settings.items()},
+        }
+
+    def lines(self) -> list[str]:
+        """A plain-text table, most hits first."""
+        out = [
+            f"{self.strategy} search at level {self.level}: {len(self.evaluated)} of "
+            f"{len(self.orders)} fitted orders evaluated, {self.episodes} episodes each "
+            f"(seed {self.seed}, cap {self.cap})"
+        ]
+        for o in self.evaluated:
+            lo, hi = o.ci95
+            tie = "" if o is self.best else (" (tied)" if self.tied_with_best(o) else "")
+            out.append(
+                f"  {order_text(o.order):<40} {o.mean:6.1f} ± {o.std:5.1f} hits "
+                f"[{lo:.1f}, {hi:.1f}]  held-out {o.held_out:.3f}  λ {o.lam:g}{tie}"
+            )
+        out.append(
+            f"best: {order_text(self.best.order)}; level fits {self.level_fits} "
+            f"(without the cache {self.level_fits_uncached}), held-out fits "
+            f"{self.cv_level_fits}, episodes {self.episodes_spent}, {self.wall_time:.0f} s"
+        )
+        return out
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return list(v)
+    return v
+
+
+# -- the strategies, over any score (tests use synthetic ones) -----------------------------
+def exhaustive_orders(primitives: Sequence[str]) -> list[Order]:
+    """All n! orders, in lexicographic order of the positions in ``primitives``."""
+    return [tuple(p) for p in itertools.permutations(primitives)]
+
+
+def greedy_budget(n: int) -> int:
+    """The most evaluations greedy makes for n primitives: n(n+1)/2 − 1 for building the
+    order, n − 1 per hill-climbing sweep, at most n sweeps."""
+    return n * (n + 1) // 2 - 1 + n * (n - 1) if n > 1 else 1
+
+
+def greedy_order(primitives: Sequence[str], score: Callable[[Order], float]) -> Order:
+    """Greedy search for the order with the largest ``score`` (see the module docstring).
+
+    ``score`` is called at most :func:`greedy_budget` times on distinct orders (memoized
+    here); ties keep the earlier candidate, so the result is deterministic.
+    """
+    prims = list(primitives)
+    memo: dict[Order, float] = {}
+
+    def s(order: Order) -> float:
+        if order not in memo:
+            memo[order] = float(score(order))
+        return memo[order]
+
+    prefix: list[str] = []
+    remaining = list(prims)
+    while remaining:
+        best_p, best_s = remaining[0], -math.inf
+        for p in remaining:
+            cand = (*prefix, p, *(r for r in remaining if r != p))
+            v = s(cand)
+            if v > best_s:
+                best_p, best_s = p, v
+        prefix.append(best_p)
+        remaining.remove(best_p)
+    current = tuple(prefix)
+    for _ in range(len(prims)):
+        changed = False
+        for i in range(len(prims) - 1):
+            nb = list(current)
+            nb[i], nb[i + 1] = nb[i + 1], nb[i]
+            if s(tuple(nb)) > s(current):
+                current, changed = tuple(nb), True
+        if not changed:
+            break
+    return current
+
+
+def screened_orders(
+    primitives: Sequence[str], offline: Callable[[Order], float], top: int
+) -> list[Order]:
+    """The ``top`` orders with the smallest ``offline`` score (the held-out error): over
+    all n! orders up to :data:`SCREEN_LIMIT` primitives, else over the orders greedy visits
+    when it maximizes −``offline``.  Ties keep the earlier order; NaN ranks last."""
+    memo: dict[Order, float] = {}
+
+    def s(order: Order) -> float:
+        if order not in memo:
+            v = float(offline(order))
+            memo[order] = v if math.isfinite(v) else math.inf
+        return memo[order]
+
+    if len(primitives) <= SCREEN_LIMIT:
+        for order in exhaustive_orders(primitives):
+            s(order)
+    else:
+        greedy_order(primitives, lambda o: -s(o))
+    ranked = sorted(memo, key=lambda o: memo[o])  # stable: ties keep the earlier
+    return ranked[:top]
+
+
+def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -> None:
+    if strategy not in STRATEGIES:
+        raise UnknownNameError("strategy", strategy, STRATEGIES, where="search")
+    if top is not None and (isinstance(top, bool) or not isinstance(top, int) or top < 1):
+        raise InvalidParameterError("top", "search", "an integer ≥ 1", top)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise InvalidParameterError("episodes", "search", "an integer ≥ 1", episodes)
+    if n < 2:
+        raise SearchError(f"an ordering search needs at least 2 primitives, got {n}")
+    if strategy == "exhaustive" and n > EXHAUSTIVE_LIMIT and not force:
+        raise SearchError(
+            f"exhaustive search over {n} primitives is {math.factorial(n):,} orders "
+            f"(more than {EXHAUSTIVE_LIMIT} primitives); use --strategy greedy or screened, "
+            "or --force"
+        )
+
+
+class _Fitter:
+    """Fits orders of one set of demonstrations with one settings object, sharing levels."""
+
+    def __init__(self, demos: Demos, settings: FitSettings, primitives: Order) -> None:
+        from prioctl.laws import fit as fitmod
+
+        self.F = fitmod
+        self.demos = demos
+        self.cfg = settings
+        self.base = fitmod._prepare(demos, primitives, settings, validate=True)
+        self.cache = fitmod.LevelCache()
+        self.sha = fitmod._file_sha256(demos.path)
+        self.laws: dict[Order, PrioritizedLaw] = {}
+
+    def __call__(self, order: Order) -> PrioritizedLaw:
+        if order not in self.laws:
+            problem = self.F._reorder(self.base, order)
+            self.laws[order] = self.F._fit_problem(
+                self.demos,
+                problem,
+                self.cfg,
+                progress=False,
+                cache=self.cache,
+                demos_sha256=self.sha,
+            )
+        return self.laws[order]
+
+
+def _held_out_mean(law: PrioritizedLaw) -> float:
+    d = law.meta.get("diagnostics")
+    return float(d.mean) if d is not None else float("nan")
+
+
+def search(
+    demos: str | os.PathLike[str] | Demos,
+    strategy: str = "exhaustive",
+    settings: FitSettings | None = None,
+    *,
+    primitives: Sequence[str] | str | None = None,
+    level: str | None = None,
+    episodes: int = 20,
+    seed: int = 0,
+    cap: int | None = None,
+    jobs: int = 1,
+    top: int | None = None,
+    force: bool = False,
+    executor: Executor | None = None,
+    progress: bool | None = None,
+    **overrides: Any,
+) -> SearchResult:
+    """Search the priority orders of the primitives for the one that scores the most hits.
+
+    Args:
+        demos: a demonstrations file or an open :class:`~prioctl.io.demos.Demos`.
+        strategy: ``exhaustive``, ``greedy`` or ``screened`` (module docstring).
+        settings: the fit options of every law (:class:`~prioctl.laws.settings.FitSettings`;
+            ``single`` must be False); keyword arguments override fields.
+        primitives: which primitives to order (default: every recorded one of the preset).
+        level: the level of difficulty of the evaluation (default: the preset's).
+        episodes: episodes per evaluated order (the same episodes for every order).
+        seed: seed of the episodes.
+        cap: hits per episode at most (default: the preset's).
+        jobs: worker processes of the evaluation (one pool for the whole search).
+        top: ``screened``: how many of the best-ranked orders to evaluate (default 3).
+        force: allow ``exhaustive`` above :data:`EXHAUSTIVE_LIMIT` primitives.
+        executor: a custom :class:`~prioctl.evaluate.Executor` (``jobs`` is then ignored).
+        progress: a progress bar over the orders (default: when stderr is a terminal).
+    """
+    from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.laws.fit import _check_order, _load
+    from prioctl.laws.settings import FitSettings
+
+    cfg = settings or FitSettings()
+    if overrides:
+        cfg = cfg.replace(**overrides)
+    if cfg.single:
+        raise InvalidParameterError(
+            "single", "search", "False (the single model has no order)", True
+        )
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InvalidParameterError("jobs", "search", "an integer ≥ 1", jobs)
+    if strategy in STRATEGIES and strategy != "screened" and top is not None:
+        raise SearchError(f"top applies to strategy 'screened' only, not {strategy!r}")
+    t0 = time.perf_counter()
+    d, opened = _load(demos)
+    try:
+        prims = _check_order(primitives, d)
+        _check(strategy, len(prims), top, force, episodes)
+        k_top = DEFAULT_TOP if top is None else top
+        fitter = _Fitter(d, cfg, prims)
+        pre = d.preset
+        lvl = pre.evaluation.level(level, where=f"the preset {pre.path}")
+        cap_v = pre.evaluation.cap if cap is None else cap
+        scores: dict[Order, OrderScore] = {}
+
+        def fitted(order: Order) -> OrderScore:
+            if order not in scores:
+                law = fitter(order)
+                scores[order] = OrderScore(
+                    order=order,
+                    lam=float(law.meta["lam"]),
+                    alpha=float(law.meta["alpha"]),
+                    held_out=_held_out_mean(law),
+                    law=law,
+                )
+            return scores[order]
+
+        show = sys.stderr.isatty() if progress is None else progress
+        bar = None
+        if show:
+            from tqdm import tqdm
+
+            total = {
+                "exhaustive": math.factorial(len(prims)),
+                "screened": min(k_top, math.factorial(len(prims))),
+            }.get(strategy)
+            bar = tqdm(total=total, desc=f"search {strategy}", unit="order", file=sys.stderr)
+        own = None
+        if executor is None:
+            own = SerialExecutor() if jobs == 1 else ProcessExecutor(jobs)
+        ex: Any = executor or own
+        if isinstance(own, ProcessExecutor):
+            own.__enter__()
+        try:
+
+            def evaluated(order: Order) -> OrderScore:
+                o = fitted(order)
+                if o.hits is None:
+                    res: Evaluation = evaluate(
+                        o.law,
+                        episodes=episodes,
+                        seed=seed,
+                        cap=cap_v,
+                        level=lvl.name,
+                        executor=ex,
+                        progress=False,
+                    )
+                    o.hits = list(res.hits)
+                    o.task_error = res.task_error().get("mean", float("nan"))
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix_str(f"{order_text(order)} {o.mean:.1f}")
+                return o
+
+            if strategy == "exhaustive":
+                for order in exhaustive_orders(prims):
+                    evaluated(order)
+            elif strategy == "greedy":
+                greedy_order(prims, lambda o: evaluated(o).mean)
+            else:
+                for order in screened_orders(prims, lambda o: fitted(o).held_out, k_top):
+                    evaluated(order)
+        finally:
+            if isinstance(own, ProcessExecutor):
+                own.__exit__(None, None, None)
+            if bar is not None:
+                bar.close()
+        n_levels = len(prims)
+        uncached = len(scores) * n_levels
+        return SearchResult(
+            strategy=strategy,
+            level=lvl.name,
+            episodes=episodes,
+            seed=int(seed),
+            cap=cap_v,
+            orders=list(scores.values()),
+            level_fits=fitter.cache.fits["final"],
+            cv_level_fits=fitter.cache.fits["cv"],
+            level_fits_uncached=uncached,
+            wall_time=time.perf_counter() - t0,
+            settings=cfg.to_dict(),
+            top=k_top if strategy == "screened" else None,
+        )
+    finally:
+        if opened:
+            d.close()
+
+
+def save_search(result: SearchResult, out: str | os.PathLike[str]) -> list[Path]:
+    """Write ``search.json``, ``search.md`` and every evaluated order's law
+    (``laws/hit-move-orient.h5``) into the directory ``out`` (each file atomically)."""
+    import json
+
+    from prioctl.io.atomic import atomic_path
+
+    root = Path(out)
+    (root / "laws").mkdir(parents=True, exist_ok=True)
+    written = []
+    for o in result.evaluated:
+        if o.law is not None:
+            written.append(o.law.save(root / "laws" / f"{'-'.join(o.order)}.h5"))
+    with atomic_path(root / "search.json") as tmp:
+        tmp.write_text(json.dumps(result.to_dict(), indent=1, ensure_ascii=False) + "\n")
+    written.append(root / "search.json")
+    with atomic_path(root / "search.md") as tmp:
+        tmp.write_text("```\n" + "\n".join(result.lines()) + "\n```\n")
+    written.append(root / "search.md")
+    return written

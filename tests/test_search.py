@@ -1,0 +1,236 @@
+"""Ordering search (issue 9): the level cache of Algorithm 1, the strategies on synthetic
+scores with a known best order, the CLI's bad input."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from prioctl.laws.fit import fit_law
+from prioctl.ordering import (
+    SCREEN_LIMIT,
+    exhaustive_orders,
+    greedy_budget,
+    greedy_order,
+    screened_orders,
+    search,
+)
+from prioctl.recorder import record
+
+PRIMS = ("hit", "move", "orient")
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("search") / "demos.h5"
+    record(out, seconds=1.5, seed=5, progress=False)
+    return out
+
+
+def _same_levels(a, b) -> None:
+    assert a.order == b.order and a.primitives == b.primitives
+    for la, lb in zip(a.levels, b.levels, strict=True):
+        assert la.name == lb.name and la.inputs == lb.inputs
+        np.testing.assert_array_equal(la.theta, lb.theta)
+        np.testing.assert_array_equal(la.mean, lb.mean)
+        np.testing.assert_array_equal(la.scale, lb.scale)
+
+
+def test_exhaustive_fixed_lam_caches_levels(demos: Path) -> None:
+    res = search(demos, "exhaustive", lam=1.0, folds=2, episodes=1, cap=2, progress=False)
+    assert sorted(o.order for o in res.orders) == sorted(itertools.permutations(PRIMS))
+    assert all(o.evaluated for o in res.orders) and len(res.evaluated) == 6
+    # bottoms: 3 single primitives; middles: 6 (primitive, one below); tops: 6
+    assert res.level_fits == 3 + 6 + 6 == 15
+    assert res.level_fits_uncached == 18
+    # the diagnostics' folds are cached alike: 15 per fold
+    assert res.cv_level_fits == 15 * 2
+    for o in res.orders:
+        scratch = fit_law(demos, o.order, lam=1.0, folds=2, progress=False)
+        _same_levels(o.law, scratch)
+        np.testing.assert_array_equal(
+            o.law.meta["diagnostics"].relative, scratch.meta["diagnostics"].relative
+        )
+    d = res.to_dict()
+    assert d["level_fits"] == 15 and d["episodes_spent"] == 6
+
+
+def test_auto_lam_cv_fits_cached_and_reported(demos: Path) -> None:
+    grid = (1e-2, 1e2)
+    res = search(
+        demos, "screened", lam_grid=grid, folds=2, top=1, episodes=1, cap=1, progress=False
+    )
+    # every (level, λ, fold) fitted once: 15 × 2 λ × 2 folds, not 18 × 2 × 2
+    assert res.cv_level_fits == 15 * len(grid) * 2
+    assert res.level_fits <= 15
+    assert len(res.evaluated) == 1
+    for o in res.orders:
+        scratch = fit_law(demos, o.order, lam_grid=grid, folds=2, progress=False)
+        assert scratch.meta["lam"] == o.lam
+        _same_levels(o.law, scratch)
+    # screened spent its episodes on the order with the lowest held-out error
+    best_offline = min(res.orders, key=lambda o: o.held_out)
+    assert res.best.order == best_offline.order
+
+
+def test_same_seed_same_result_for_jobs(demos: Path) -> None:
+    kw = {"lam": 1.0, "folds": 2, "episodes": 2, "cap": 4, "progress": False, "level": "rough"}
+    a = search(demos, "greedy", jobs=1, **kw)
+    b = search(demos, "greedy", jobs=2, **kw)
+    assert [(o.order, o.hits) for o in a.orders] == [(o.order, o.hits) for o in b.orders]
+
+
+# -- the strategies on synthetic scores ----------------------------------------------------
+def _kendall_score(target: tuple[int, ...]):
+    pos = {p: i for i, p in enumerate(target)}
+
+    def score(order: tuple[int, ...]) -> float:
+        inv = sum(1 for i, j in itertools.combinations(order, 2) if pos[i] > pos[j])
+        return -float(inv)
+
+    return score
+
+
+def _weighted_score(w: np.ndarray):
+    def score(order: tuple[int, ...]) -> float:  # a primitive's weight counts more on top
+        n = len(order)
+        return float(sum(w[p] * (n - i) for i, p in enumerate(order)))
+
+    return score
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 6, 7])
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("kind", ["kendall", "weighted"])
+def test_greedy_finds_known_best_within_budget(n: int, seed: int, kind: str) -> None:
+    rng = np.random.default_rng([n, seed])
+    prims = tuple(range(n))
+    if kind == "kendall":
+        target = tuple(int(x) for x in rng.permutation(n))
+        base = _kendall_score(target)
+    else:
+        w = rng.normal(size=n)
+        target = tuple(int(x) for x in np.argsort(-w))
+        base = _weighted_score(w)
+    calls: list[tuple[int, ...]] = []
+
+    def score(order: tuple[int, ...]) -> float:
+        calls.append(order)
+        return base(order)
+
+    best = greedy_order(prims, score)
+    assert best == target
+    assert len(calls) == len(set(calls)), "an order was scored twice"
+    assert len(calls) <= greedy_budget(n)
+    assert greedy_budget(n) <= 1.5 * n * n  # O(n²)
+
+
+@pytest.mark.parametrize("n", [3, 5, SCREEN_LIMIT + 1])
+@pytest.mark.parametrize("seed", range(4))
+def test_screened_top1_finds_best_when_offline_ranks_perfectly(n: int, seed: int) -> None:
+    rng = np.random.default_rng([7, n, seed])
+    w = rng.normal(size=n)
+    true = _weighted_score(w)
+    target = tuple(int(x) for x in np.argsort(-w))
+    # an offline error that ranks every order as the true score does (a monotone map)
+    picked = screened_orders(tuple(range(n)), lambda o: math.exp(-0.1 * true(o)), 1)
+    assert picked == [target]
+
+
+def test_exhaustive_orders_are_all_permutations() -> None:
+    orders = exhaustive_orders(("a", "b", "c", "d"))
+    assert len(orders) == 24 == len(set(orders))
+    assert all(sorted(o) == ["a", "b", "c", "d"] for o in orders)
+
+
+# -- bad input -----------------------------------------------------------------------------
+def _cli(args: list[str]):
+    from cli.main import cli
+
+    return CliRunner().invoke(cli, args)
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--strategy", "bogus"], ["bogus", "exhaustive", "greedy", "screened"]),
+        (["--strategy", "screened", "--top", "0"], ["--top", "0"]),
+        (["--strategy", "greedy", "--top", "2"], ["screened"]),
+    ],
+)
+def test_cli_bad_input_one_line(demos: Path, tmp_path: Path, extra: list[str], words) -> None:
+    out = tmp_path / "results"
+    r = _cli(["search", str(demos), *extra, "-o", str(out)])
+    assert r.exit_code != 0
+    assert "Traceback" not in r.output
+    assert all(w in r.output for w in words), r.output
+    assert not out.exists()
+
+
+def test_cli_refuses_too_many_primitives(demos: Path, tmp_path: Path, monkeypatch) -> None:
+    import prioctl.ordering as ordering
+
+    monkeypatch.setattr(ordering, "EXHAUSTIVE_LIMIT", 2)
+    out = tmp_path / "results"
+    r = _cli(["search", str(demos), "--lam", "1", "-o", str(out)])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "3 primitives" in r.output and "6 orders" in r.output and "--force" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_output_that_is_a_file_or_unwritable(demos: Path, tmp_path: Path) -> None:
+    f = tmp_path / "afile"
+    f.write_text("keep")
+    r = _cli(["search", str(demos), "--lam", "1", "-o", str(f)])
+    assert r.exit_code == 1 and "is a file" in r.output and f.read_text() == "keep"
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        import os
+
+        if os.access(locked, os.W_OK):  # root: permissions do not stop us
+            pytest.skip("running as root")
+        r = _cli(["search", str(demos), "--lam", "1", "-o", str(locked / "out")])
+        assert r.exit_code == 1 and "not writable" in r.output
+        assert list(locked.iterdir()) == []
+    finally:
+        locked.chmod(0o700)
+
+
+def test_cli_json_and_outputs(demos: Path, tmp_path: Path) -> None:
+    out = tmp_path / "res"
+    r = _cli(
+        [
+            "search",
+            str(demos),
+            "--strategy",
+            "screened",
+            "--top",
+            "2",
+            "--lam",
+            "1",
+            "--folds",
+            "2",
+            "--episodes",
+            "1",
+            "--cap",
+            "2",
+            "--json",
+            "--quiet",
+            "-o",
+            str(out),
+        ]
+    )
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["level_fits"] == 15 and d["orders_fitted"] == 6 and d["orders_evaluated"] == 2
+    assert len(list((out / "laws").glob("*.h5"))) == 2
+    assert json.loads((out / "search.json").read_text())["best"] == d["best"]
