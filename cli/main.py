@@ -43,6 +43,7 @@ def _register() -> None:
     from .fit import fit
     from .inspect_file import inspect_file
     from .record import record
+    from .reproduce import reproduce_cmd
     from .robot import robot
     from .search import search_cmd
 
@@ -53,6 +54,7 @@ def _register() -> None:
     cli.add_command(validate)
     cli.add_command(inspect_file)
     cli.add_command(search_cmd)
+    cli.add_command(reproduce_cmd)
 
 
 _register()

@@ -317,31 +317,40 @@ def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -
 
 
 class _Fitter:
-    """Fits orders of one set of demonstrations with one settings object, sharing levels."""
+    """Fits orders of one set of demonstrations with one settings object, sharing levels
+    (and the single model, on the same cache: its levels have their own keys)."""
 
     def __init__(self, demos: Demos, settings: FitSettings, primitives: Order) -> None:
         from prioctl.laws import fit as fitmod
 
         self.F = fitmod
         self.demos = demos
-        self.cfg = settings
-        self.base = fitmod._prepare(demos, primitives, settings, validate=True)
+        self.cfg = settings.replace(single=False)
+        self.base = fitmod._prepare(demos, primitives, self.cfg, validate=True)
         self.cache = fitmod.LevelCache()
         self.sha = fitmod._file_sha256(demos.path)
-        self.laws: dict[Order, PrioritizedLaw] = {}
+        self.laws: dict[tuple[Any, ...], PrioritizedLaw] = {}
 
-    def __call__(self, order: Order) -> PrioritizedLaw:
-        if order not in self.laws:
-            problem = self.F._reorder(self.base, order)
-            self.laws[order] = self.F._fit_problem(
+    def __call__(
+        self, order: Order, *, single: bool = False, lam: float | None = None
+    ) -> PrioritizedLaw:
+        """The law of ``order`` (or the single model), with the settings' λ or ``lam``."""
+        key = (order, single, lam)
+        if key not in self.laws:
+            cfg = self.cfg.replace(single=single) if single else self.cfg
+            if lam is not None:
+                cfg = cfg.replace(lam=float(lam))
+            if single:
+                self.F._check_sizes(self.base, True)
+            self.laws[key] = self.F._fit_problem(
                 self.demos,
-                problem,
-                self.cfg,
+                self.F._reorder(self.base, order),
+                cfg,
                 progress=False,
                 cache=self.cache,
                 demos_sha256=self.sha,
             )
-        return self.laws[order]
+        return self.laws[key]
 
 
 def _held_out_mean(law: PrioritizedLaw) -> float:

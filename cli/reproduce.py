@@ -1,0 +1,95 @@
+"""``prioctl reproduce``: the paper's Table I study on the embedded defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("reproduce")
+@click.option(
+    "--quick",
+    is_flag=True,
+    help="A smoke run (about a minute): 3 s recordings, 3 episodes, cap 5, two λ points. "
+    "Its numbers are not a result.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    default=Path("results"),
+    show_default=True,
+    help="Folder for table.md/.json/.csv, table.png, sweep.*, levels.*, demos.h5, laws/.",
+)
+@click.option(
+    "--jobs", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the recording, the fits and the episodes.",
+)
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes per row and level [default: 20; --quick 3].",
+)
+@click.option(
+    "--cap",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Hits per episode at most [default: 30; --quick 5].",
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Recording per primitive [s] [default: 30; --quick 3].",
+)
+@click.option("--no-kernel", is_flag=True, help="Leave out the linear+rbf kernel rows.")
+@click.option("--force", is_flag=True, help="Replace a previous study in the output folder.")
+@click.option("--quiet", is_flag=True, help="No progress lines.")
+def reproduce_cmd(
+    quick: bool,
+    output: Path,
+    jobs: int,
+    seed: int,
+    episodes: int | None,
+    cap: int | None,
+    seconds: float | None,
+    no_kernel: bool,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Run the whole Table I study and write its report into the output folder.
+
+    Records hit, move and orient with the teacher, fits the six priority orders and the
+    single model (linear; the linear+rbf kernel law as extra rows; lambda of every row by
+    one held-out rule), and evaluates every row and the oracle on the same seeded
+    episodes: at the comparison level (the hardest level at which the oracle keeps 90 %
+    of the cap) beside the paper's simulation column, and at the mismatch level beside
+    its real-robot column; then over a lambda grid and over every level.  table.md states
+    which of the paper's findings hold in our numbers.
+    """
+    from prioctl.io.atomic import check_output_dir
+    from prioctl.study import StudyConfig, reproduce, table_markdown
+
+    check_output_dir(output)
+    if (output / "table.json").exists() and not force:
+        raise click.ClickException(
+            f"{output} holds a previous study ({output / 'table.json'}); use --force to "
+            "replace it, or -o another folder"
+        )
+    changes: dict[str, object] = {"jobs": jobs, "seed": seed, "kernel": not no_kernel}
+    for key, val in (("episodes", episodes), ("cap", cap), ("seconds", seconds)):
+        if val is not None:
+            changes[key] = val
+    cfg = StudyConfig.smoke(**changes) if quick else StudyConfig(**changes)  # type: ignore[arg-type]
+    rep = reproduce(
+        output, cfg, progress=False if quiet else None, log=(lambda s: None) if quiet else None
+    )
+    click.echo(table_markdown(rep))

@@ -1,0 +1,168 @@
+"""Figures of the Table I study (matplotlib, the ``[plots]`` extra; Agg backend, no display).
+
+Every function writes one PNG to a path or file object (format given explicitly, so a
+temporary name without the ``.png`` suffix works).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from prioctl.study import Row
+
+
+def _plt() -> Any:
+    try:
+        import matplotlib
+    except ImportError:  # pragma: no cover - the extra is installed by the README
+        from prioctl.errors import PrioctlError
+
+        raise PrioctlError(
+            "plots need matplotlib: pip install -e '.[plots]' (or pip install matplotlib)"
+        ) from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _err(c: dict[str, Any] | Any) -> tuple[float, float, float]:
+    """mean and the distances to the ends of its 95 % interval."""
+    if isinstance(c, dict):
+        m, (lo, hi) = c["mean"], c["ci95"]
+    else:
+        m, (lo, hi) = c.mean, c.ci95
+    return m, max(m - lo, 0.0), max(hi - m, 0.0)
+
+
+def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Bars of Table I: ours (95 % interval) beside the paper's (± std), for the
+    comparison level against the paper's simulation and for the mismatch level against
+    its real robot; ours on the left axis, the paper's on the right (other ranges)."""
+    plt = _plt()
+    rows = [r for r in rep["rows"] if r["model"] == "linear"]
+    kern = {r["row"]: r for r in rep["rows"] if r["model"] == "kernel"}
+    labels = [r["label"] for r in rows]
+    x = np.arange(len(rows))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), constrained_layout=True)
+    cols = (
+        (
+            "comparison",
+            "paper_simulation",
+            f"ours @ {rep['comparison_level']}",
+            "paper: simulation",
+        ),
+        ("mismatch", "paper_real_robot", f"ours @ {rep['mismatch_level']}", "paper: real robot"),
+    )
+    w = 0.27
+    for ax, (ours, paper, lab_o, lab_p) in zip(axes, cols, strict=True):
+        m = np.array([_err(r[ours]) for r in rows])
+        ax.bar(
+            x - w,
+            m[:, 0],
+            w,
+            yerr=m[:, 1:].T,
+            capsize=3,
+            color="#1f77b4",
+            label=lab_o + " (linear)",
+        )
+        if kern:
+            k = np.array([_err(kern[r["row"]][ours]) for r in rows])
+            ax.bar(
+                x,
+                k[:, 0],
+                w,
+                yerr=k[:, 1:].T,
+                capsize=3,
+                color="#9ecae1",
+                label=lab_o + " (kernel)",
+            )
+        ax.axhline(rep["rows"][-1][ours]["mean"], color="k", ls="--", lw=1, label="oracle")
+        ax.set_ylabel("hits (ours; bars: 95 % interval)")
+        ax.set_xticks(x, labels, rotation=30, ha="right")
+        ax2 = ax.twinx()
+        pm = np.array([r[paper] for r in rows])
+        ax2.bar(x + w, pm[:, 0], w, yerr=pm[:, 1], capsize=3, color="#ff7f0e", label=lab_p)
+        ax2.set_ylabel("hits (paper; bars: ± std)")
+        ax2.set_ylim(0, max(1.0, float((pm[:, 0] + pm[:, 1]).max()) * 1.15))
+        ax.set_ylim(0, rep["config"]["cap"] * 1.1)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(
+            h1 + h2, l1 + l2, loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2, fontsize=8
+        )
+    smoke = " — SMOKE RUN, not a result" if rep["smoke_run"] else ""
+    fig.suptitle(f"Table I: prioritized laws against the single model{smoke}")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)
+
+
+def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) -> None:
+    """Hits over λ for every row (95 % intervals), at the comparison level."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True, constrained_layout=True)
+    for ax, model in zip(axes, ("linear", "kernel"), strict=True):
+        for r in rows:
+            if r.model != model or not r.sweep:
+                continue
+            lams = sorted(r.sweep)
+            e = np.array([_err(r.sweep[k]) for k in lams])
+            ax.errorbar(
+                lams,
+                e[:, 0],
+                yerr=e[:, 1:].T,
+                marker="o",
+                capsize=2,
+                label=r.name.replace("-", "⪰"),
+            )
+        ax.set_xscale("log")
+        ax.set_xlabel("λ")
+        ax.set_title(f"{model} rows at {level}")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    axes[0].set_ylabel("hits")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)
+
+
+def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathLike[str]) -> None:
+    """Hits over the levels of difficulty for every row (95 % intervals): the ladder as
+    lines, the levels off the ladder (mismatch) as separate points."""
+    from prioctl.preset import load_preset
+
+    plt = _plt()
+    ladder = [lv for lv in load_preset("bouncing").evaluation.ladder if lv in levels]
+    extra = [lv for lv in levels if lv not in ladder]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True, constrained_layout=True)
+    xl = np.arange(len(ladder))
+    xe = len(ladder) + 0.5 + np.arange(len(extra))
+    for ax, model in zip(axes, ("linear", "kernel"), strict=True):
+        for r in rows:
+            if r.model not in (model, "oracle"):
+                continue
+            style: dict[str, Any] = {"color": "k", "ls": "--"} if r.model == "oracle" else {}
+            e = np.array([_err(r.cells[lv]) for lv in ladder])
+            line = ax.errorbar(
+                xl, e[:, 0], yerr=e[:, 1:].T, marker="o", capsize=2,
+                label=r.name.replace("-", "⪰"), **style,
+            )  # fmt: skip
+            if extra:
+                f = np.array([_err(r.cells[lv]) for lv in extra])
+                ax.errorbar(
+                    xe, f[:, 0], yerr=f[:, 1:].T, marker="s", capsize=2, ls="none",
+                    color=line.lines[0].get_color(),
+                )  # fmt: skip
+        ax.set_xticks([*xl, *xe], [*ladder, *extra])
+        if extra:
+            ax.axvline(len(ladder) - 0.25, color="0.7", lw=1)
+        ax.set_title(f"{model} rows and the oracle")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    axes[0].set_ylabel("hits")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)

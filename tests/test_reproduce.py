@@ -1,0 +1,167 @@
+"""``prioctl reproduce`` (issue 9): the smoke run end to end, its files, the findings
+decided from numbers, the comparison rule, the same table for any number of jobs."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from prioctl.study import (
+    PAPER_ROWS,
+    Cell,
+    StudyConfig,
+    comparison_level,
+    findings,
+    reproduce,
+)
+
+OUTPUTS = [
+    "table.md", "table.json", "table.csv", "table.png",
+    "sweep.png", "sweep.csv", "levels.png", "levels.csv", "demos.h5",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    from cli.main import cli
+
+    out = tmp_path_factory.mktemp("repro") / "results"
+    r = CliRunner().invoke(cli, ["reproduce", "--quick", "--quiet", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    return out, r.output
+
+
+def test_quick_writes_every_output(quick: tuple[Path, str]) -> None:
+    out, text = quick
+    for name in OUTPUTS:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert "SMOKE RUN" in text and "SMOKE RUN" in (out / "table.md").read_text()
+    assert len(list((out / "laws").glob("*.h5"))) == 14  # 7 linear + 7 kernel rows
+
+
+def test_pngs_open_and_are_not_one_colour(quick: tuple[Path, str]) -> None:
+    import matplotlib.image as mpimg
+
+    out, _ = quick
+    for name in ("table.png", "sweep.png", "levels.png"):
+        img = mpimg.imread(out / name)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        flat = img.reshape(-1, img.shape[2])
+        assert len(np.unique(flat, axis=0)) > 10, f"{name} is (nearly) one colour"
+
+
+def test_table_json_rows(quick: tuple[Path, str]) -> None:
+    out, _ = quick
+    rep = json.loads((out / "table.json").read_text())
+    linear = [r for r in rep["rows"] if r["model"] == "linear"]
+    assert [r["row"] for r in linear] == list(PAPER_ROWS)
+    assert [r["row"] for r in rep["rows"] if r["model"] == "oracle"] == ["oracle"]
+    cfg = rep["config"]
+    for r in rep["rows"]:
+        assert len(r["hits"]) == cfg["episodes"]
+        assert r["mean"] == pytest.approx(np.mean(r["hits"]))
+        assert r["std"] == pytest.approx(np.std(r["hits"]))
+        lo, hi = r["ci95"]
+        assert min(r["hits"]) <= lo <= r["mean"] <= hi <= max(r["hits"])
+        assert r["hyperparameters"]
+        if r["model"] != "oracle":
+            assert r["hyperparameters"]["rule"] == "joint"
+            assert "lam" in r["hyperparameters"]
+    assert rep["comparison_level"] in rep["levels"]
+    # the rule: the oracle's own numbers decide the level
+    oracle = next(r for r in rep["rows"] if r["row"] == "oracle")
+    means = {lv: oracle["levels"][lv]["mean"] for lv in rep["levels"]}
+    ladder = [lv for lv in rep["levels"] if lv != "mismatch"]
+    assert rep["comparison_level"] == comparison_level(means, ladder, cfg["cap"])
+    with open(out / "table.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(rep["rows"])
+    with open(out / "sweep.csv", newline="") as fh:
+        sweep = list(csv.DictReader(fh))
+    assert {r["row"] for r in sweep} == set(PAPER_ROWS)
+
+
+def test_same_table_for_jobs(tmp_path: Path) -> None:
+    cfg = StudyConfig.smoke(kernel=False, seconds=2.0, episodes=2)
+    a = reproduce(tmp_path / "a", cfg.__class__(**{**cfg.__dict__, "jobs": 1}), log=print)
+    b = reproduce(tmp_path / "b", cfg.__class__(**{**cfg.__dict__, "jobs": 2}), log=print)
+    strip = ("wall_time", "config")
+    assert {k: v for k, v in a.items() if k not in strip} == {
+        k: v for k, v in b.items() if k not in strip
+    }
+
+
+# -- the findings, decided from numbers ----------------------------------------------------
+def _rows(means: dict[str, list[int]], level: str = "L") -> dict[str, dict[str, Cell]]:
+    return {r: {level: Cell(level, means[r])} for r in PAPER_ROWS}
+
+
+def test_findings_paper_like_numbers() -> None:
+    hits = {
+        "single": [5, 6, 5, 6],
+        "hit-move-orient": [20, 21, 20, 21],
+        "hit-orient-move": [15, 16, 15, 16],
+        "move-hit-orient": [12, 13, 12, 13],
+        "move-orient-hit": [9, 9, 10, 10],
+        "orient-hit-move": [8, 8, 7, 7],
+        "orient-move-hit": [1, 2, 1, 2],
+    }
+    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
+    assert f["best order"]["holds"] is True and f["best order"]["ours"] == "hit⪰move⪰orient"
+    assert f["hit is on top of the best order"]["holds"] is True
+    sw = f["swapping two neighbours of the best order always lowers the hits"]
+    assert sw["holds"] is True and sw["separated"] is True
+    beat = f["prioritized laws beat the single model"]
+    assert beat["ours"] == 5 and beat["worse"] == 1 and beat["holds"] is True
+
+
+def test_findings_ties_are_undecided_not_the_papers_order() -> None:
+    hits = {r: [10, 10, 10] for r in PAPER_ROWS}
+    hits["move-orient-hit"] = [10, 11, 10]  # best by a hair, tied with the rest
+    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
+    assert f["best order"]["ours"] == "move⪰orient⪰hit"
+    assert f["best order"]["holds"] is None
+    assert f["hit is on top of the best order"]["holds"] is None
+    assert f["prioritized laws beat the single model"]["ours"] == 0
+
+
+def test_findings_other_best_order() -> None:
+    hits = {r: [3, 3, 4] for r in PAPER_ROWS}
+    hits["orient-move-hit"] = [30, 31, 30]
+    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
+    assert f["best order"]["holds"] is False
+    assert f["hit is on top of the best order"]["holds"] is False
+    assert "orient" in f["hit is on top of the best order"]["text"]
+
+
+def test_comparison_rule() -> None:
+    ladder = ["a", "b", "c", "d"]
+    assert comparison_level({"a": 30, "b": 28, "c": 26, "d": 10}, ladder, 30) == "b"
+    assert comparison_level({"a": 30, "b": 20, "c": 28, "d": 10}, ladder, 30) == "c"
+    assert comparison_level({"a": 10, "b": 5, "c": 1, "d": 0}, ladder, 30) == "a"
+
+
+# -- bad input -----------------------------------------------------------------------------
+def test_output_that_is_a_file(tmp_path: Path) -> None:
+    from cli.main import cli
+
+    f = tmp_path / "results"
+    f.write_text("keep")
+    r = CliRunner().invoke(cli, ["reproduce", "--quick", "-o", str(f)])
+    assert r.exit_code == 1 and "is a file" in r.output and "Traceback" not in r.output
+    assert f.read_text() == "keep"
+
+
+def test_previous_study_needs_force(tmp_path: Path) -> None:
+    from cli.main import cli
+
+    (tmp_path / "table.json").write_text("{}")
+    r = CliRunner().invoke(cli, ["reproduce", "--quick", "-o", str(tmp_path)])
+    assert r.exit_code == 1 and "--force" in r.output
+    assert (tmp_path / "table.json").read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.json"]
