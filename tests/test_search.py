@@ -234,3 +234,15 @@ def test_cli_json_and_outputs(demos: Path, tmp_path: Path) -> None:
     assert d["level_fits"] == 15 and d["orders_fitted"] == 6 and d["orders_evaluated"] == 2
     assert len(list((out / "laws").glob("*.h5"))) == 2
     assert json.loads((out / "search.json").read_text())["best"] == d["best"]
+
+
+def test_bouncing5_splits_the_three_primitives() -> None:
+    from prioctl.preset import load_preset
+
+    three, five = load_preset("bouncing"), load_preset("bouncing5")
+    assert len(five.primitive_names) == 5
+    comps3 = sorted(c for n in three.primitive_names for c in three.primitive(n).task.components)
+    comps5 = sorted(c for n in five.primitive_names for c in five.primitive(n).task.components)
+    assert comps3 == comps5
+    assert all(five.primitive(n).task.dim == 1 for n in five.primitive_names)
+    assert five.evaluation.ladder == three.evaluation.ladder
