@@ -119,6 +119,7 @@ class OrderScore:
             "mean": _num(self.mean),
             "std": _num(self.std),
             "ci95": [_num(lo), _num(hi)],
+            "interval": [_num(lo), _num(hi)],
             "task_error": _num(self.task_error),
         }
 
@@ -407,7 +408,14 @@ def search(
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise InvalidParameterError("jobs", "search", "an integer ≥ 1", jobs)
     if strategy in STRATEGIES and strategy != "screened" and top is not None:
-        raise SearchError(f"top applies to strategy 'screened' only, not {strategy!r}")
+        import warnings
+
+        warnings.warn(
+            f"top applies to strategy 'screened' only; ignored for {strategy!r}",
+            UserWarning,
+            stacklevel=2,
+        )
+        top = None if top >= 1 else top
     t0 = time.perf_counter()
     d, opened = _load(demos)
     try:

@@ -507,6 +507,7 @@ def _report(
                 "mean": r.cells[comp].mean,
                 "std": r.cells[comp].std,
                 "ci95": list(r.cells[comp].ci95),
+                "interval": list(r.cells[comp].ci95),
             }
         )
     return {

@@ -161,7 +161,6 @@ def _cli(args: list[str]):
     [
         (["--strategy", "bogus"], ["bogus", "exhaustive", "greedy", "screened"]),
         (["--strategy", "screened", "--top", "0"], ["--top", "0"]),
-        (["--strategy", "greedy", "--top", "2"], ["screened"]),
     ],
 )
 def test_cli_bad_input_one_line(demos: Path, tmp_path: Path, extra: list[str], words) -> None:
@@ -171,6 +170,12 @@ def test_cli_bad_input_one_line(demos: Path, tmp_path: Path, extra: list[str], w
     assert "Traceback" not in r.output
     assert all(w in r.output for w in words), r.output
     assert not out.exists()
+
+
+def test_top_is_ignored_outside_screened(demos: Path) -> None:
+    with pytest.warns(UserWarning, match="screened"):
+        res = search(demos, "greedy", lam=1.0, folds=2, episodes=1, cap=1, top=2, progress=False)
+    assert res.top is None
 
 
 def test_cli_refuses_too_many_primitives(demos: Path, tmp_path: Path, monkeypatch) -> None:
