@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
+
+from .fit import fit_options, settings_from
 
 
 @click.command("reproduce")
@@ -25,13 +28,7 @@ import click
 @click.option(
     "--jobs", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."
 )
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    help="Seed of the recording, the fits and the episodes.",
-)
+@fit_options
 @click.option(
     "--episodes",
     type=click.IntRange(min=1),
@@ -57,13 +54,13 @@ def reproduce_cmd(
     quick: bool,
     output: Path,
     jobs: int,
-    seed: int,
     episodes: int | None,
     cap: int | None,
     seconds: float | None,
     no_kernel: bool,
     force: bool,
     quiet: bool,
+    **opts: Any,
 ) -> None:
     """Run the whole Table I study and write its report into the output folder.
 
@@ -74,17 +71,28 @@ def reproduce_cmd(
     of the cap) beside the paper's simulation column, and at the mismatch level beside
     its real-robot column; then over a lambda grid and over every level.  table.md states
     which of the paper's findings hold in our numbers.
+
+    The fit options are those of `prioctl fit` (--single excepted: the study fits both);
+    the kernel rows take them with --model kernel, at most 2000 support samples and the
+    lambda grid 0.01,1,100 unless --max-support / --lam-grid say otherwise.  --seed seeds
+    the recording, the fits and the episodes.
     """
     from prioctl.io.atomic import check_output_dir
     from prioctl.study import StudyConfig, reproduce, table_markdown
 
+    if opts.get("single"):
+        raise click.UsageError("--single: the study fits the single model and the six orders")
+    settings = settings_from(opts)
     check_output_dir(output)
     if (output / "table.json").exists() and not force:
         raise click.ClickException(
             f"{output} holds a previous study ({output / 'table.json'}); use --force to "
             "replace it, or -o another folder"
         )
-    changes: dict[str, object] = {"jobs": jobs, "seed": seed, "kernel": not no_kernel}
+    changes: dict[str, object] = {"jobs": jobs, "seed": settings.seed, "kernel": not no_kernel}
+    if quick and settings.folds == 5:
+        settings = settings.replace(folds=3)  # a 3 s recording has few variants
+    changes["settings"] = settings
     for key, val in (("episodes", episodes), ("cap", cap), ("seconds", seconds)):
         if val is not None:
             changes[key] = val

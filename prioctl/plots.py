@@ -45,8 +45,9 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
     comparison level against the paper's simulation and for the mismatch level against
     its real robot; ours on the left axis, the paper's on the right (other ranges)."""
     plt = _plt()
-    rows = [r for r in rep["rows"] if r["model"] == "linear"]
-    kern = {r["row"]: r for r in rep["rows"] if r["model"] == "kernel"}
+    primary = rep.get("primary_model", "linear")
+    rows = [r for r in rep["rows"] if r["model"] == primary]
+    kern = {r["row"]: r for r in rep["rows"] if r["model"] not in (primary, "oracle")}
     labels = [r["label"] for r in rows]
     x = np.arange(len(rows))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), constrained_layout=True)
@@ -69,7 +70,7 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
             yerr=m[:, 1:].T,
             capsize=3,
             color="#1f77b4",
-            label=lab_o + " (linear)",
+            label=f"{lab_o} ({primary})",
         )
         if kern:
             k = np.array([_err(kern[r["row"]][ours]) for r in rows])

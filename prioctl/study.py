@@ -85,8 +85,12 @@ class StudyConfig:
         kernel: also fit and evaluate the ``linear+rbf`` kernel rows.
         kernel_lam_grid: the kernel rows' λ candidates (the rule chooses among them).
         kernel_max_support: the kernel levels' training subsample.
-        folds: k of the held-out k-fold over the recorded variants.
         seed: seed of the recording, the fits and the episodes.
+        settings: the fit options of the rows (:class:`~prioctl.laws.settings.FitSettings`,
+            the options of ``prioctl fit``; default: the defaults, with ``seed`` and 3
+            folds in the smoke run).  The kernel rows use them with ``model="kernel"``,
+            ``kernel_max_support`` and ``kernel_lam_grid`` where they leave those unset;
+            with ``model="kernel"`` the rows are kernel laws and there are no extra rows.
         jobs: worker processes of the evaluation.
     """
 
@@ -99,10 +103,10 @@ class StudyConfig:
     kernel: bool = True
     kernel_lam_grid: tuple[float, ...] = (1e-2, 1.0, 1e2)
     kernel_max_support: int = 2000
-    folds: int = 5
     seed: int = 0
     jobs: int = 2
     quick: bool = False
+    settings: Any = None  # FitSettings | None (numpy-only import of this module)
 
     @classmethod
     def smoke(cls, **changes: Any) -> StudyConfig:
@@ -116,13 +120,12 @@ class StudyConfig:
             level_episodes=1,
             kernel_lam_grid=(1.0,),
             kernel_max_support=300,
-            folds=3,
             quick=True,
         )
         return replace(base, **changes)
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "cap", "sweep_episodes", "level_episodes", "jobs", "folds"):
+        for name in ("episodes", "cap", "sweep_episodes", "level_episodes", "jobs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InvalidParameterError(name, "reproduce", "an integer ≥ 1", v)
@@ -130,6 +133,25 @@ class StudyConfig:
             raise InvalidParameterError("seconds", "reproduce", "a number > 0", self.seconds)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InvalidParameterError("seed", "reproduce", "an integer ≥ 0", self.seed)
+        if self.settings is not None and self.settings.single:
+            raise InvalidParameterError(
+                "settings", "reproduce", "fit options without single (the study fits both)", True
+            )
+
+    def models(self) -> list[tuple[str, Any]]:
+        """(label, FitSettings) of the rows: the main rows, then the kernel extra rows."""
+        from prioctl.laws.settings import FitSettings
+
+        base = self.settings or FitSettings(seed=self.seed, folds=3 if self.quick else 5)
+        out = [(base.model, base)]
+        if self.kernel and base.model == "linear":
+            kern = base.replace(
+                model="kernel",
+                max_support=base.max_support or self.kernel_max_support,
+                lam_grid=base.lam_grid or self.kernel_lam_grid,
+            )
+            out.append(("kernel", kern))
+        return out
 
 
 def comparison_level(oracle_means: dict[str, float], ladder: Sequence[str], cap: int) -> str:
@@ -333,7 +355,6 @@ def reproduce(
     from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.io.atomic import check_output_dir
     from prioctl.io.demos import load_demos
-    from prioctl.laws.settings import FitSettings
     from prioctl.ordering import _Fitter
     from prioctl.preset import load_preset
     from prioctl.recorder import record
@@ -391,23 +412,15 @@ def reproduce(
             + f" → comparison level {comp}"
         )
         # 2. fit every row (orders share levels), evaluate at comp and mismatch
-        models: list[tuple[str, FitSettings]] = [
-            ("linear", FitSettings(seed=cfg.seed, folds=cfg.folds))
-        ]
-        if cfg.kernel:
-            models.append(
-                (
-                    "kernel",
-                    FitSettings(
-                        model="kernel",
-                        kernel="linear+rbf",
-                        max_support=cfg.kernel_max_support,
-                        lam_grid=cfg.kernel_lam_grid,
-                        seed=cfg.seed,
-                        folds=cfg.folds,
-                    ),
-                )
+        models = cfg.models()
+        sweep_grid = {
+            label: (
+                cfg.sweep_lams
+                if label == "linear"
+                else (st.lam_candidates if st.lam == "auto" else cfg.kernel_lam_grid)
             )
+            for label, st in models
+        }
         demos = load_demos(demos_path)
         fitters: dict[str, _Fitter] = {}
         try:
@@ -436,7 +449,7 @@ def reproduce(
             # the selection already fitted where λ is on its grid)
             for row in rows:
                 fitter = fitters[row.model]
-                grid = cfg.sweep_lams if row.model == "linear" else cfg.kernel_lam_grid
+                grid = sweep_grid[row.model]
                 single = row.name == "single"
                 order = PRIMITIVES if single else tuple(row.name.split("-"))
                 for lam in grid:
@@ -461,7 +474,9 @@ def reproduce(
         if isinstance(ex, ProcessExecutor):
             ex.__exit__(None, None, None)
     del show
-    report = _report(cfg, rows, oracle, comp, levels, level_fits, time.perf_counter() - t0)
+    report = _report(
+        cfg, rows, oracle, comp, levels, level_fits, time.perf_counter() - t0, models[0][0]
+    )
     _write(root, report, rows, oracle, comp, levels)
     stamp(f"wrote {root}/table.md, table.json, table.csv, table.png, sweep.*, levels.*")
     return report
@@ -480,13 +495,14 @@ def _report(
     levels: list[str],
     level_fits: dict[str, dict[str, int]],
     wall: float,
+    primary: str,
 ) -> dict[str, Any]:
     import prioctl
-    from prioctl.laws.settings import RULE_TEXT, FitSettings
+    from prioctl.laws.settings import RULE_TEXT
 
-    linear = {r.name: r.cells for r in rows if r.model == "linear"}
-    held = {r.name: r.held_out for r in rows if r.model == "linear"}
-    rule = FitSettings().rule
+    linear = {r.name: r.cells for r in rows if r.model == primary}
+    held = {r.name: r.held_out for r in rows if r.model == primary}
+    rule = rows[0].hyper["rule"]
     out_rows = []
     for r in [*rows, oracle]:
         out_rows.append(
@@ -513,7 +529,11 @@ def _report(
     return {
         "prioctl": prioctl.__version__,
         "smoke_run": cfg.quick,
-        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()},
+        "config": {
+            **{k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()},
+            "settings": dict(cfg.models()[0][1].to_dict()),
+        },
+        "primary_model": primary,
         "comparison_level": comp,
         "comparison_rule": f"the hardest level of the ladder at which the oracle keeps at "
         f"least {ORACLE_SHARE:.0%} of the cap ({cfg.cap}) over {cfg.episodes} episodes",
@@ -566,14 +586,15 @@ def table_markdown(rep: dict[str, Any]) -> str:
             f"{'' if pr is None or r['model'] == 'kernel' else f'{pr[0]:.2f} ± {pr[1]:.2f}'} | "
             f"{'' if lam is None else f'{lam:g}'} | {'' if ho is None else f'{ho:.3f}'} |"
         )
-    lin = next(r for r in rep["rows"] if r["model"] == "linear")["hyperparameters"]
+    primary = rep["primary_model"]
+    lin = next(r for r in rep["rows"] if r["model"] == primary)["hyperparameters"]
     lines += [
         "",
-        f"Hyperparameters: linear rows: scaling {lin['scaling']}, α {lin['alpha']:g} "
+        f"Hyperparameters: {primary} rows: scaling {lin['scaling']}, α {lin['alpha']:g} "
         f"({lin['alpha_mode']}), metric {lin['metric']}, regularizer {lin['regularizer']}; "
         f"λ of every row chosen by one rule: {rep['selection_rule']}.",
     ]
-    kern = [r for r in rep["rows"] if r["model"] == "kernel"]
+    kern = [r for r in rep["rows"] if r["model"] == "kernel" and primary != "kernel"]
     if kern:
         h = kern[0]["hyperparameters"]
         lines.append(
@@ -584,7 +605,7 @@ def table_markdown(rep: dict[str, Any]) -> str:
         (f"at {comp}", "findings"),
         (f"at {rep['mismatch_level']}", "findings_mismatch"),
     ):
-        lines += ["", f"## The paper's findings in our run ({title}, linear rows)", ""]
+        lines += ["", f"## The paper's findings in our run ({title}, {primary} rows)", ""]
         for f in rep[key]:
             verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
             lines.append(f"- **{f['claim']}**: {verdict}. {f['text']}")
