@@ -151,6 +151,14 @@ def fit_options(fn: F) -> F:
     return fn
 
 
+def order_fit_options(fn: F) -> F:
+    """Every fit option but ``--single`` (search and reproduce fit orders; the study fits
+    the single model anyway)."""
+    for opt in reversed(_OPTIONS[1:]):
+        fn = opt(fn)
+    return fn
+
+
 def settings_from(opts: dict[str, Any]) -> Any:
     """A :class:`~prioctl.laws.settings.FitSettings` from the values of :func:`fit_options`
     (they are removed from ``opts``)."""
@@ -164,7 +172,7 @@ def settings_from(opts: dict[str, Any]) -> Any:
         alpha=_number_or_auto(opts.pop("alpha"), "--alpha"),
         alpha_mode=opts.pop("alpha_mode"),
         metric=opts.pop("metric"),
-        single=opts.pop("single"),
+        single=opts.pop("single", False),
         scaling=opts.pop("scaling"),
         rule=opts.pop("rule"),
         bandwidth=opts.pop("bandwidth"),

@@ -14,12 +14,23 @@ import prioctl
 from prioctl.errors import PrioctlError
 
 
+class _OneLineUsageError(click.ClickException):
+    """A command's usage error in one line (``Error: …``), with click's exit status 2."""
+
+    exit_code = 2
+
+
 class PrioctlGroup(click.Group):
     """A click group that turns library errors into one-line CLI errors."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except click.UsageError as exc:  # a bad option of a command: one line, exit 2
+            if exc.ctx is not None and exc.ctx.command is not self:
+                hint = f" (see prioctl {exc.ctx.command.name} --help)"
+                raise _OneLineUsageError(exc.format_message() + hint) from None
+            raise
         except PrioctlError as exc:
             raise click.ClickException(str(exc)) from None
         except OSError as exc:

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from .fit import fit_options, settings_from
+from .fit import order_fit_options, settings_from
 
 
 @click.command("reproduce")
@@ -28,7 +28,7 @@ from .fit import fit_options, settings_from
 @click.option(
     "--jobs", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."
 )
-@fit_options
+@order_fit_options
 @click.option(
     "--episodes",
     type=click.IntRange(min=1),
@@ -80,17 +80,11 @@ def reproduce_cmd(
     from prioctl.io.atomic import check_output_dir
     from prioctl.study import StudyConfig, reproduce, table_markdown
 
-    if opts.get("single"):
-        raise click.UsageError("--single: the study fits the single model and the six orders")
     settings = settings_from(opts)
     check_output_dir(output)
-    if (output / "table.json").exists() and not force:
-        raise click.ClickException(
-            f"{output} holds a previous study ({output / 'table.json'}); use --force to "
-            "replace it, or -o another folder"
-        )
     changes: dict[str, object] = {"jobs": jobs, "seed": settings.seed, "kernel": not no_kernel}
-    if quick and settings.folds == 5:
+    ctx = click.get_current_context()
+    if quick and ctx.get_parameter_source("folds") is click.core.ParameterSource.DEFAULT:
         settings = settings.replace(folds=3)  # a 3 s recording has few variants
     changes["settings"] = settings
     for key, val in (("episodes", episodes), ("cap", cap), ("seconds", seconds)):
@@ -98,6 +92,10 @@ def reproduce_cmd(
             changes[key] = val
     cfg = StudyConfig.smoke(**changes) if quick else StudyConfig(**changes)  # type: ignore[arg-type]
     rep = reproduce(
-        output, cfg, progress=False if quiet else None, log=(lambda s: None) if quiet else None
+        output,
+        cfg,
+        progress=False if quiet else None,
+        log=(lambda s: None) if quiet else None,
+        force=force,
     )
     click.echo(table_markdown(rep))

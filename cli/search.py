@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from .fit import fit_options, settings_from
+from .fit import order_fit_options, settings_from
 
 
 @click.command("search")
@@ -20,8 +20,8 @@ from .fit import fit_options, settings_from
     show_default=True,
     help="exhaustive: all n! orders (refused above 8 primitives without --force). greedy: "
     "build the order from the top, each position taking the primitive whose completed order "
-    "(the rest in the preset's order) scores the most hits, then swap neighbours while a "
-    "swap scores more; at most n(n+1)/2 - 1 + n(n-1) evaluations. screened: fit every order "
+    "(the rest in the order of --primitives) scores the most hits, then swap neighbours while "
+    "a swap scores more; at most n(n+1)/2 - (n-1) + n(n-1) evaluations. screened: fit every order "
     "(fits only), rank by held-out task-space error, evaluate the --top best (ours, not "
     "the paper's).",
 )
@@ -31,7 +31,7 @@ from .fit import fit_options, settings_from
     metavar="A,B,C",
     help="Primitives to order (default: every recorded primitive of the preset).",
 )
-@fit_options
+@order_fit_options
 @click.option(
     "--level",
     default=None,
@@ -47,7 +47,12 @@ from .fit import fit_options, settings_from
     default=None,
     help="Seed of the episodes (default: --seed); every order sees the same episodes.",
 )
-@click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
+@click.option(
+    "--cap",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Hits per episode at most (default: 100).",
+)
 @click.option(
     "--top",
     type=int,
@@ -92,8 +97,6 @@ def search_cmd(
     from prioctl.ordering import save_search, search
 
     settings = settings_from(opts)
-    if episode_seed is None:
-        episode_seed = settings.seed
     if top is not None and top < 1:
         raise click.BadParameter(f"expected an integer >= 1, got {top}", param_hint="--top")
     if output is not None:
@@ -107,7 +110,7 @@ def search_cmd(
         primitives=primitives,
         level=level,
         episodes=episodes,
-        seed=episode_seed,
+        episode_seed=episode_seed,
         cap=cap,
         jobs=jobs,
         top=top,

@@ -82,6 +82,8 @@ class ProcessExecutor:
         return ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx)
 
     def __enter__(self) -> ProcessExecutor:
+        if self._pool is not None:
+            raise RuntimeError("this ProcessExecutor's pool is already open")
         self._pool = self._new_pool()
         return self
 
@@ -93,8 +95,11 @@ class ProcessExecutor:
     def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
         if self._pool is not None:
             return self._collect(self._pool, fn, items)
-        with self._new_pool() as pool:
+        pool = self._new_pool()
+        try:
             return self._collect(pool, fn, items)
+        finally:  # a failing item stops the others instead of waiting for them
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def _collect(self, pool: Any, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
         futures = [pool.submit(fn, it) for it in items]

@@ -7,11 +7,12 @@ strategies, with one :class:`~prioctl.laws.settings.FitSettings` for every law:
 - ``exhaustive``: every one of the n! orders (refused above :data:`EXHAUSTIVE_LIMIT`
   primitives unless ``force=True``).
 - ``greedy``: the order is built from the top: for each position in turn, every remaining
-  primitive is tried there, the rest completed in the preset's order, and the one whose
-  completed order scores the most hits is kept; then adjacent-swap hill climbing sweeps
-  the order, keeping a swap of neighbours whenever it scores more hits, until a sweep
-  changes nothing (at most n sweeps).  At most n(n+1)/2 − 1 + n(n−1) evaluations,
-  O(n²); an order already evaluated is not evaluated again.
+  primitive is tried there, the rest completed in the given order of the primitives (the
+  preset's by default), and the one whose completed order scores the most hits is kept
+  (ties: the earlier in that order); then adjacent-swap hill climbing sweeps the order,
+  keeping a swap of neighbours whenever it scores more hits, until a sweep changes
+  nothing (at most n sweeps).  At most n(n+1)/2 − (n−1) + n(n−1) evaluations, O(n²); an
+  order already evaluated is not evaluated again.
 - ``screened`` (ours, not the paper's): every order is fitted, which costs fits only, and
   ranked by the held-out task-space error of its composed law
   (:mod:`prioctl.laws.diagnostics`); episodes go to the ``top`` best only.  Above
@@ -234,9 +235,10 @@ def exhaustive_orders(primitives: Sequence[str]) -> list[Order]:
 
 
 def greedy_budget(n: int) -> int:
-    """The most evaluations greedy makes for n primitives: n(n+1)/2 − 1 for building the
-    order, n − 1 per hill-climbing sweep, at most n sweeps."""
-    return n * (n + 1) // 2 - 1 + n * (n - 1) if n > 1 else 1
+    """The most evaluations greedy makes for n primitives: n(n+1)/2 − (n−1) for building
+    the order (each position's first candidate is the previous position's completed
+    order), n − 1 per hill-climbing sweep, at most n sweeps."""
+    return n * (n + 1) // 2 - (n - 1) + n * (n - 1) if n > 1 else 1
 
 
 def greedy_order(primitives: Sequence[str], score: Callable[[Order], float]) -> Order:
@@ -296,6 +298,15 @@ def screened_orders(
             s(order)
     else:
         greedy_order(primitives, lambda o: -s(o))
+    if not any(math.isfinite(v) for v in memo.values()):
+        import warnings
+
+        warnings.warn(
+            "screened: no order has a finite held-out error (too few variants for the "
+            "folds?); the orders evaluated are simply the first ones",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     ranked = sorted(memo, key=lambda o: memo[o])  # stable: ties keep the earlier
     return ranked[:top]
 
@@ -367,7 +378,8 @@ def search(
     primitives: Sequence[str] | str | None = None,
     level: str | None = None,
     episodes: int = 20,
-    seed: int = 0,
+    seed: int | None = None,
+    episode_seed: int | None = None,
     cap: int | None = None,
     jobs: int = 1,
     top: int | None = None,
@@ -386,7 +398,9 @@ def search(
         primitives: which primitives to order (default: every recorded one of the preset).
         level: the level of difficulty of the evaluation (default: the preset's).
         episodes: episodes per evaluated order (the same episodes for every order).
-        seed: seed of the episodes.
+        seed: seed of every random choice, the fits' (``FitSettings.seed``) and the
+            episodes' (default: the settings' seed, 0).
+        episode_seed: the episodes' seed apart (default: ``seed``).
         cap: hits per episode at most (default: the preset's).
         jobs: worker processes of the evaluation (one pool for the whole search).
         top: ``screened``: how many of the best-ranked orders to evaluate (default 3).
@@ -401,6 +415,13 @@ def search(
     cfg = settings or FitSettings()
     if overrides:
         cfg = cfg.replace(**overrides)
+    if seed is not None:
+        cfg = cfg.replace(seed=seed)
+    ep_seed = cfg.seed if episode_seed is None else episode_seed
+    if isinstance(ep_seed, bool) or not isinstance(ep_seed, int) or ep_seed < 0:
+        raise InvalidParameterError("episode_seed", "search", "an integer ≥ 0", ep_seed)
+    if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+        raise InvalidParameterError("cap", "search", "an integer ≥ 1", cap)
     if cfg.single:
         raise InvalidParameterError(
             "single", "search", "False (the single model has no order)", True
@@ -464,7 +485,7 @@ def search(
                     res: Evaluation = evaluate(
                         o.law,
                         episodes=episodes,
-                        seed=seed,
+                        seed=ep_seed,
                         cap=cap_v,
                         level=lvl.name,
                         executor=ex,
@@ -496,7 +517,7 @@ def search(
             strategy=strategy,
             level=lvl.name,
             episodes=episodes,
-            seed=int(seed),
+            seed=int(ep_seed),
             cap=cap_v,
             orders=list(scores.values()),
             level_fits=fitter.cache.fits["final"],

@@ -16,6 +16,11 @@ if TYPE_CHECKING:
     from prioctl.study import Row
 
 
+def require_matplotlib() -> None:
+    """Fail at once, with what to install, when matplotlib is missing."""
+    _plt()
+
+
 def _plt() -> Any:
     try:
         import matplotlib
@@ -106,8 +111,13 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
 def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) -> None:
     """Hits over λ for every row (95 % intervals), at the comparison level."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True, constrained_layout=True)
-    for ax, model in zip(axes, ("linear", "kernel"), strict=True):
+    models = list(dict.fromkeys(r.model for r in rows if r.model != "oracle")) or ["linear"]
+    fig, axes = plt.subplots(
+        1, len(models), figsize=(6 * len(models), 4.5), sharey=True, constrained_layout=True,
+        squeeze=False,
+    )  # fmt: skip
+    axes = axes[0]
+    for ax, model in zip(axes, models, strict=True):
         for r in rows:
             if r.model != model or not r.sweep:
                 continue
@@ -139,10 +149,15 @@ def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathL
     plt = _plt()
     ladder = [lv for lv in load_preset("bouncing").evaluation.ladder if lv in levels]
     extra = [lv for lv in levels if lv not in ladder]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True, constrained_layout=True)
+    models = list(dict.fromkeys(r.model for r in rows if r.model != "oracle")) or ["linear"]
+    fig, axes = plt.subplots(
+        1, len(models), figsize=(6 * len(models), 4.5), sharey=True, constrained_layout=True,
+        squeeze=False,
+    )  # fmt: skip
+    axes = axes[0]
     xl = np.arange(len(ladder))
     xe = len(ladder) + 0.5 + np.arange(len(extra))
-    for ax, model in zip(axes, ("linear", "kernel"), strict=True):
+    for ax, model in zip(axes, models, strict=True):
         for r in rows:
             if r.model not in (model, "oracle"):
                 continue

@@ -25,7 +25,9 @@ import itertools
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -34,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prioctl.errors import InvalidParameterError
+from prioctl.errors import InvalidParameterError, PrioctlError
 
 if TYPE_CHECKING:
     from prioctl.laws.law import PrioritizedLaw
@@ -65,9 +67,21 @@ PAPER_REAL: dict[str, tuple[float, float]] = {
     "orient-move-hit": (1.30, 0.48),
 }
 """Kober & Peters 2012, Table I, real robot: mean ± std of hits."""
+PAPER_BEAT_SINGLE = 4
+"""Sect. IV: "all but two prioritized control laws work significantly better" than the
+single model (the finding holds when at least this many of ours beat it)."""
 ORACLE_SHARE = 0.9
 """The comparison level: the hardest rung where the oracle keeps this share of the cap."""
 MISMATCH = "mismatch"
+OUTPUT_NAMES: tuple[str, ...] = (
+    "table.md", "table.json", "table.csv", "table.png", "sweep.png", "sweep.csv",
+    "levels.png", "levels.csv", "demos.h5", "laws",
+)  # fmt: skip
+"""What a study writes into its folder."""
+
+
+class StudyError(PrioctlError):
+    """A study that cannot run as asked."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +99,8 @@ class StudyConfig:
         kernel: also fit and evaluate the ``linear+rbf`` kernel rows.
         kernel_lam_grid: the kernel rows' λ candidates (the rule chooses among them).
         kernel_max_support: the kernel levels' training subsample.
-        seed: seed of the recording, the fits and the episodes.
+        seed: seed of the recording and the episodes, and of the fits unless ``settings``
+            is given (its own ``seed`` then).
         settings: the fit options of the rows (:class:`~prioctl.laws.settings.FitSettings`,
             the options of ``prioctl fit``; default: the defaults, with ``seed`` and 3
             folds in the smoke run).  The kernel rows use them with ``model="kernel"``,
@@ -219,7 +234,7 @@ def findings(
     """
     orders = [r for r in PAPER_ROWS if r != "single"]
     cell = {r: rows[r][level] for r in PAPER_ROWS}
-    ho = held_out or {}
+    ho = {k: (v if math.isfinite(v) else math.inf) for k, v in (held_out or {}).items()}
     best = min(orders, key=lambda r: (-cell[r].mean, ho.get(r, math.inf), r))
     ties = [r for r in orders if r != best and _overlap(cell[r], cell[best])]
     tied_set = [best, *ties]
@@ -240,6 +255,7 @@ def findings(
     )
     out.append(
         {
+            "id": "best_order",
             "claim": "best order",
             "paper": row_label(paper_best),
             "ours": row_label(best),
@@ -253,6 +269,7 @@ def findings(
     top = best.split("-")[0]
     out.append(
         {
+            "id": "hit_on_top",
             "claim": "hit is on top of the best order",
             "paper": True,
             "ours": top == "hit",
@@ -275,35 +292,77 @@ def findings(
     lower = [s for s in swaps if cell[s].mean < cell[best].mean]
     sep = [s for s in lower if not _overlap(cell[s], cell[best])]
     parts = ", ".join(f"{row_label(s)} {cell[s].mean:.1f}" for s in swaps)
+    # by construction no neighbour has a higher mean than the best: the claim is decided
+    # by the intervals (True: every swap lower and separated; False: a swap at least as
+    # good; None: lower but not separated)
+    verdict = True if len(sep) == len(swaps) else (False if len(lower) < len(swaps) else None)
     out.append(
         {
+            "id": "swap_best",
             "claim": "swapping two neighbours of the best order always lowers the hits",
             "paper": True,
             "ours": len(lower) == len(swaps),
-            "holds": len(lower) == len(swaps),
+            "holds": verdict,
             "separated": len(sep) == len(swaps),
             "text": f"Swapping neighbours of {row_label(best)} gives {parts} (against "
             f"{cell[best].mean:.1f}): {len(lower)} of {len(swaps)} lower the mean, {len(sep)} "
             "with a 95 % interval that does not overlap the best's.",
         }
     )
+    # the paper's wording (Sect. IV): in every order, inverting two neighbours that are in
+    # the preferred order (the best order's relative order) lowers the hits
+    rank = {p: i for i, p in enumerate(prims)}
+    agree = wrong = separated = 0
+    edges = 0
+    for r in orders:
+        ps = r.split("-")
+        for i in range(len(ps) - 1):
+            if rank[ps[i]] > rank[ps[i + 1]]:
+                continue  # the other end of this edge
+            nb = list(ps)
+            nb[i], nb[i + 1] = nb[i + 1], nb[i]
+            inv = "-".join(nb)
+            edges += 1
+            if cell[inv].mean < cell[r].mean:
+                agree += 1
+                separated += not _overlap(cell[inv], cell[r])
+            elif cell[inv].mean > cell[r].mean and not _overlap(cell[inv], cell[r]):
+                wrong += 1
+    verdict = True if separated == edges else (False if wrong else None)
+    out.append(
+        {
+            "id": "inversions",
+            "claim": "inverting two neighbouring primitives that are in the preferred order "
+            "always lowers the hits (every order)",
+            "paper": True,
+            "ours": agree == edges,
+            "holds": verdict,
+            "text": f"Of the {edges} pairs of orders that differ by inverting two neighbours "
+            f"that are in the order of {row_label(best)}, the inversion lowers the mean in "
+            f"{agree}, separated by the 95 % intervals in {separated}; it raises it "
+            f"significantly in {wrong}.",
+        }
+    )
     single = cell["single"]
     higher = [r for r in orders if cell[r].mean > single.mean]
     beat = [r for r in higher if not _overlap(cell[r], single)]
     worse = [r for r in orders if cell[r].mean < single.mean and not _overlap(cell[r], single)]
-    paper_beat = sum(1 for r in orders if PAPER_SIM[r][0] > PAPER_SIM["single"][0])
+    paper_higher = sum(1 for r in orders if PAPER_SIM[r][0] > PAPER_SIM["single"][0])
     out.append(
         {
+            "id": "beat_single",
             "claim": "prioritized laws beat the single model",
-            "paper": paper_beat,
+            "paper": PAPER_BEAT_SINGLE,
+            "paper_higher_mean": paper_higher,
             "ours": len(beat),
             "higher_mean": len(higher),
             "worse": len(worse),
-            "holds": len(beat) >= 1,
-            "text": f"{len(higher)} of the six orders have more mean hits than the single "
-            f"model ({single.mean:.1f}); {len(beat)} beat it and {len(worse)} are beaten by it "
-            '("beats": the 95 % intervals do not overlap). In the paper\'s simulation '
-            f"{paper_beat} of six have a higher mean.",
+            "holds": len(beat) >= PAPER_BEAT_SINGLE,
+            "text": f"{len(beat)} of the six orders beat the single model ({single.mean:.1f} "
+            f'hits; "beat": their 95 % intervals do not overlap), {len(higher)} have a '
+            f'higher mean and {len(worse)} are beaten by it. The paper: "all but two" '
+            f"({PAPER_BEAT_SINGLE}) work significantly better; {paper_higher} of its six "
+            "have a higher mean.",
         }
     )
     return out
@@ -346,22 +405,31 @@ def reproduce(
     *,
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Run the whole study into the folder ``out`` and return the report (table.json).
 
     Writes ``demos.h5``, ``table.md``/``.json``/``.csv``, ``table.png``,
     ``sweep.png``/``.csv``, ``levels.png``/``.csv`` and the fitted laws (``laws/``).
+    Everything is built in a hidden temporary folder beside ``out`` and moved in at the
+    end, so a failed or interrupted run leaves ``out`` as it was.  A previous study there
+    is replaced only with ``force=True``.
     """
-    from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.io.atomic import check_output_dir
-    from prioctl.io.demos import load_demos
-    from prioctl.ordering import _Fitter
     from prioctl.preset import load_preset
-    from prioctl.recorder import record
 
     cfg = config or StudyConfig()
-    root = Path(out)
-    check_output_dir(root)
+    final = Path(out)
+    check_output_dir(final)
+    held = [n for n in OUTPUT_NAMES if (final / n).exists()]
+    if held and not force:
+        raise StudyError(
+            f"{final} holds a previous study ({', '.join(held)}); use --force to replace it, "
+            "or -o another folder"
+        )
+    from prioctl.plots import require_matplotlib
+
+    require_matplotlib()  # before the work, not after it
     say = log or (lambda s: print(s, file=sys.stderr))
     t0 = time.perf_counter()
 
@@ -373,18 +441,55 @@ def reproduce(
     levels = [*ladder, *(n for n in ev.levels if n not in ladder)]
     if MISMATCH not in levels:
         raise InvalidParameterError("preset", "reproduce", f"a level named {MISMATCH!r}", levels)
-    root.mkdir(parents=True, exist_ok=True)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+    try:
+        report = _run(cfg, root, levels, ladder, progress, stamp, t0)
+        _publish(root, final)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    stamp(f"wrote {final}/: table.md, table.json, table.csv, table.png, sweep.*, levels.*")
+    return report
+
+
+def _publish(work: Path, final: Path) -> None:
+    """Move the finished study from ``work`` into ``final`` (file by file, atomically;
+    ``laws/`` as a whole)."""
+    final.mkdir(parents=True, exist_ok=True)
+    for f in sorted(work.iterdir()):
+        if f.is_dir():
+            target = final / f.name
+            if target.exists():
+                shutil.rmtree(target)
+            os.replace(f, target)
+        else:
+            os.replace(f, final / f.name)
+
+
+def _run(
+    cfg: StudyConfig,
+    root: Path,
+    levels: list[str],
+    ladder: list[str],
+    progress: bool | None,
+    stamp: Callable[[str], None],
+    t0: float,
+) -> dict[str, Any]:
+    from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.io.demos import load_demos
+    from prioctl.ordering import _Fitter
+    from prioctl.recorder import record
+
     if cfg.quick:
         stamp("SMOKE RUN (--quick): short recording, few episodes; not a result")
     demos_path = record(
         root / "demos.h5", seconds=cfg.seconds, seed=cfg.seed, overwrite=True, progress=progress
     )
-    stamp(f"recorded {demos_path} ({cfg.seconds:g} s per primitive)")
+    stamp(f"recorded demos.h5 ({cfg.seconds:g} s per primitive)")
 
-    show = sys.stderr.isatty() if progress is None else progress
     ex: Any = SerialExecutor() if cfg.jobs == 1 else ProcessExecutor(cfg.jobs)
     rows: list[Row] = []
-    oracle = Row("oracle", "oracle", {"controller": "the analytic teacher"}, 0.0)
+    oracle = Row("oracle", "oracle", {"controller": "the analytic teacher"})
 
     def play(law: Any, level: str, episodes: int) -> Cell:
         res = evaluate(
@@ -473,12 +578,10 @@ def reproduce(
     finally:
         if isinstance(ex, ProcessExecutor):
             ex.__exit__(None, None, None)
-    del show
     report = _report(
         cfg, rows, oracle, comp, levels, level_fits, time.perf_counter() - t0, models[0][0]
     )
     _write(root, report, rows, oracle, comp, levels)
-    stamp(f"wrote {root}/table.md, table.json, table.csv, table.png, sweep.*, levels.*")
     return report
 
 
@@ -558,6 +661,7 @@ def table_markdown(rep: dict[str, Any]) -> str:
     """``table.md``: Table I with ours beside the paper's, the rule, the findings."""
     comp = rep["comparison_level"]
     cfg = rep["config"]
+    primary = rep["primary_model"]
     lines = ["<!-- written by prioctl reproduce -->", "# Table I, reproduced", ""]
     if rep["smoke_run"]:
         lines += ["**SMOKE RUN (`--quick`): short recording, few episodes. Not a result.**", ""]
@@ -576,17 +680,16 @@ def table_markdown(rep: dict[str, Any]) -> str:
     for r in rep["rows"]:
         ps = r["paper_simulation"]
         pr = r["paper_real_robot"]
-        label = r["label"] + (" (kernel)" if r["model"] == "kernel" else "")
+        label = r["label"] + (f" ({r['model']})" if r["model"] not in (primary, "oracle") else "")
         lam = r["hyperparameters"].get("lam")
         ho = r["held_out_task_error"]
         lines.append(
             f"| {label} | {_fmt(r['comparison'])} | "
-            f"{'' if ps is None or r['model'] == 'kernel' else f'{ps[0]:.2f} ± {ps[1]:.2f}'} | "
+            f"{'' if ps is None or r['model'] != primary else f'{ps[0]:.2f} ± {ps[1]:.2f}'} | "
             f"{_fmt(r['mismatch'])} | "
-            f"{'' if pr is None or r['model'] == 'kernel' else f'{pr[0]:.2f} ± {pr[1]:.2f}'} | "
+            f"{'' if pr is None or r['model'] != primary else f'{pr[0]:.2f} ± {pr[1]:.2f}'} | "
             f"{'' if lam is None else f'{lam:g}'} | {'' if ho is None else f'{ho:.3f}'} |"
         )
-    primary = rep["primary_model"]
     lin = next(r for r in rep["rows"] if r["model"] == primary)["hyperparameters"]
     lines += [
         "",

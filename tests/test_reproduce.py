@@ -87,9 +87,13 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
 
 
 def test_same_table_for_jobs(tmp_path: Path) -> None:
-    cfg = StudyConfig.smoke(kernel=False, seconds=2.0, episodes=2)
-    a = reproduce(tmp_path / "a", cfg.__class__(**{**cfg.__dict__, "jobs": 1}), log=print)
-    b = reproduce(tmp_path / "b", cfg.__class__(**{**cfg.__dict__, "jobs": 2}), log=print)
+    from dataclasses import replace
+
+    cfg = StudyConfig.smoke(seconds=2.0, episodes=2)
+    a = reproduce(tmp_path / "a", replace(cfg, jobs=1), log=print)
+    b = reproduce(tmp_path / "b", replace(cfg, jobs=2), log=print)
+    hits = [h for r in a["rows"] for h in r["hits"]]
+    assert len(set(hits)) > 1, "every episode alike: the comparison could not fail"
     strip = ("wall_time", "config")
     assert {k: v for k, v in a.items() if k not in strip} == {
         k: v for k, v in b.items() if k not in strip
@@ -111,32 +115,47 @@ def test_findings_paper_like_numbers() -> None:
         "orient-hit-move": [8, 8, 7, 7],
         "orient-move-hit": [1, 2, 1, 2],
     }
-    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
-    assert f["best order"]["holds"] is True and f["best order"]["ours"] == "hit⪰move⪰orient"
-    assert f["hit is on top of the best order"]["holds"] is True
-    sw = f["swapping two neighbours of the best order always lowers the hits"]
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    assert f["best_order"]["holds"] is True and f["best_order"]["ours"] == "hit⪰move⪰orient"
+    assert f["hit_on_top"]["holds"] is True
+    sw = f["swap_best"]
     assert sw["holds"] is True and sw["separated"] is True
-    beat = f["prioritized laws beat the single model"]
+    inv = f["inversions"]
+    assert inv["holds"] is True
+    beat = f["beat_single"]
     assert beat["ours"] == 5 and beat["worse"] == 1 and beat["holds"] is True
+    assert beat["paper"] == 4  # "all but two" (Sect. IV)
 
 
 def test_findings_ties_are_undecided_not_the_papers_order() -> None:
     hits = {r: [10, 10, 10] for r in PAPER_ROWS}
     hits["move-orient-hit"] = [10, 11, 10]  # best by a hair, tied with the rest
-    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
-    assert f["best order"]["ours"] == "move⪰orient⪰hit"
-    assert f["best order"]["holds"] is None
-    assert f["hit is on top of the best order"]["holds"] is None
-    assert f["prioritized laws beat the single model"]["ours"] == 0
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    assert f["best_order"]["ours"] == "move⪰orient⪰hit"
+    assert f["best_order"]["holds"] is None
+    assert f["hit_on_top"]["holds"] is None
+    assert f["beat_single"]["ours"] == 0
+    sw = f["swap_best"]
+    assert sw["holds"] is None  # lower means, but not separated
+
+
+def test_findings_swap_that_does_not_lower() -> None:
+    hits = {r: [2, 3, 2] for r in PAPER_ROWS}
+    hits["hit-move-orient"] = [20, 21, 20]
+    hits["move-hit-orient"] = [20, 21, 20]  # a swap of the best that scores the same
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    assert f["swap_best"]["holds"] is False
+    inv = f["inversions"]
+    assert inv["holds"] is not True
 
 
 def test_findings_other_best_order() -> None:
     hits = {r: [3, 3, 4] for r in PAPER_ROWS}
     hits["orient-move-hit"] = [30, 31, 30]
-    f = {x["claim"]: x for x in findings(_rows(hits), "L")}
-    assert f["best order"]["holds"] is False
-    assert f["hit is on top of the best order"]["holds"] is False
-    assert "orient" in f["hit is on top of the best order"]["text"]
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    assert f["best_order"]["holds"] is False
+    assert f["hit_on_top"]["holds"] is False
+    assert "orient" in f["hit_on_top"]["text"]
 
 
 def test_comparison_rule() -> None:
@@ -157,11 +176,26 @@ def test_output_that_is_a_file(tmp_path: Path) -> None:
     assert f.read_text() == "keep"
 
 
-def test_previous_study_needs_force(tmp_path: Path) -> None:
+@pytest.mark.parametrize("held", ["table.json", "demos.h5"])
+def test_previous_study_needs_force(tmp_path: Path, held: str) -> None:
     from cli.main import cli
 
-    (tmp_path / "table.json").write_text("{}")
+    (tmp_path / held).write_text("{}")
     r = CliRunner().invoke(cli, ["reproduce", "--quick", "-o", str(tmp_path)])
-    assert r.exit_code == 1 and "--force" in r.output
-    assert (tmp_path / "table.json").read_text() == "{}"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.json"]
+    assert r.exit_code == 1 and "--force" in r.output and held in r.output
+    assert (tmp_path / held).read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [held]
+
+
+def test_failed_study_leaves_the_folder_as_it_was(tmp_path: Path, monkeypatch) -> None:
+    import prioctl.study as study
+
+    def boom(*a, **k):
+        raise RuntimeError("interrupted")
+
+    monkeypatch.setattr(study, "_write", boom)
+    out = tmp_path / "res"
+    with pytest.raises(RuntimeError):
+        reproduce(out, StudyConfig.smoke(kernel=False, seconds=1.0, episodes=1), log=print)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary folder left either

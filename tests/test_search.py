@@ -37,9 +37,29 @@ def _same_levels(a, b) -> None:
     assert a.order == b.order and a.primitives == b.primitives
     for la, lb in zip(a.levels, b.levels, strict=True):
         assert la.name == lb.name and la.inputs == lb.inputs
-        np.testing.assert_array_equal(la.theta, lb.theta)
-        np.testing.assert_array_equal(la.mean, lb.mean)
-        np.testing.assert_array_equal(la.scale, lb.scale)
+        for key in ("theta", "mean", "scale", "whitening", "support", "dual_coef"):
+            x, y = getattr(la, key), getattr(lb, key)
+            assert (x is None) == (y is None), key
+            if x is not None:
+                np.testing.assert_array_equal(x, y, err_msg=key)
+        assert la.bandwidth == lb.bandwidth
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {"scaling": "whitened"},
+        {"scaling": "per-level"},
+        {"model": "kernel", "max_support": 150},
+    ],
+)
+def test_cached_laws_equal_fits_from_scratch(demos: Path, extra: dict) -> None:
+    res = search(
+        demos, "screened", top=1, lam=1.0, folds=2, episodes=1, cap=1, progress=False, **extra
+    )
+    assert res.level_fits == 15
+    for o in res.orders:
+        _same_levels(o.law, fit_law(demos, o.order, lam=1.0, folds=2, progress=False, **extra))
 
 
 def test_exhaustive_fixed_lam_caches_levels(demos: Path) -> None:
@@ -68,7 +88,12 @@ def test_auto_lam_cv_fits_cached_and_reported(demos: Path) -> None:
     )
     # every (level, λ, fold) fitted once: 15 × 2 λ × 2 folds, not 18 × 2 × 2
     assert res.cv_level_fits == 15 * len(grid) * 2
-    assert res.level_fits <= 15
+    # final fits: the distinct (primitive, primitives below, chosen λ) of the six orders
+    keys = set()
+    for o in res.orders:
+        for i, p in enumerate(o.order):
+            keys.add((p, o.order[i + 1 :], o.lam))
+    assert res.level_fits == len(keys)
     assert len(res.evaluated) == 1
     for o in res.orders:
         scratch = fit_law(demos, o.order, lam_grid=grid, folds=2, progress=False)
@@ -80,10 +105,12 @@ def test_auto_lam_cv_fits_cached_and_reported(demos: Path) -> None:
 
 
 def test_same_seed_same_result_for_jobs(demos: Path) -> None:
-    kw = {"lam": 1.0, "folds": 2, "episodes": 2, "cap": 4, "progress": False, "level": "rough"}
+    kw = {"lam": 1.0, "folds": 2, "episodes": 3, "cap": 20, "progress": False, "level": "harsh"}
     a = search(demos, "greedy", jobs=1, **kw)
     b = search(demos, "greedy", jobs=2, **kw)
     assert [(o.order, o.hits) for o in a.orders] == [(o.order, o.hits) for o in b.orders]
+    hits = [h for o in a.orders for h in (o.hits or [])]
+    assert len(set(hits)) > 1, "every episode alike: the comparison could not fail"
 
 
 # -- the strategies on synthetic scores ----------------------------------------------------
@@ -168,6 +195,7 @@ def test_cli_bad_input_one_line(demos: Path, tmp_path: Path, extra: list[str], w
     r = _cli(["search", str(demos), *extra, "-o", str(out)])
     assert r.exit_code != 0
     assert "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1, r.output
     assert all(w in r.output for w in words), r.output
     assert not out.exists()
 

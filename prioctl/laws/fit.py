@@ -185,6 +185,8 @@ def _reorder(problem: _Problem, seq: tuple[str, ...]) -> _Problem:
     :func:`_problem` builds for ``seq`` (without recomputing the kinematics)."""
     if seq == problem.order:
         return problem
+    if sorted(seq) != sorted(problem.order):
+        raise ValueError(f"{seq} is not an order of {problem.order}")
     old = list(problem.dims)
     offsets = np.cumsum((0, *problem.dims.values()))
     rows = np.concatenate(
