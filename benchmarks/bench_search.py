@@ -5,8 +5,11 @@ For every seed (recording, fits and episodes): exhaustive search is the ground t
 (every order, the same episodes); then greedy and screened run as separate searches on
 the same demonstrations and the same episodes.  Printed per seed and summarized: whether
 each strategy's pick is exhaustive's best order or statistically tied with it (their 95 %
-intervals overlap), its exhaustive score as a fraction of the best's, and its level fits,
-episodes and wall time as fractions of exhaustive's.
+intervals overlap; the share of all orders tied with the best is printed beside it, the
+base rate of a random pick), the pick's rank in exhaustive's ranking, its exhaustive
+score as a fraction of the best's, and its level fits, episodes and wall time as
+fractions of exhaustive's.  Greedy's budget at n = 5 is 31 of the 120 orders, so it cannot
+meet the episode goal; screened (top 3) spends 3.
 
 Goal: greedy or screened finds the best order (or a statistical tie) in at least 90 % of
 the seeds with at most 10 % of exhaustive's episodes.
@@ -39,6 +42,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--top", type=int, default=3)
     ap.add_argument("--lam", default="auto")
+    ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     a = ap.parse_args()
     lam: float | str = a.lam if a.lam == "auto" else float(a.lam)
@@ -52,7 +56,8 @@ def main() -> None:
             print(f"seed {seed}: recorded in {time.perf_counter() - t:.0f} s", file=sys.stderr)
             common = {
                 "lam": lam,
-                "seed": seed,
+                "folds": a.folds,
+                "seed": seed,  # seeds the fits and the episodes
                 "episodes": a.episodes,
                 "cap": a.cap,
                 "level": a.level,
@@ -62,6 +67,8 @@ def main() -> None:
             ex = search(demos, "exhaustive", **common)  # type: ignore[arg-type]
             score = {o.order: o for o in ex.orders}
             best = ex.best
+            ranking = [o.order for o in ex.evaluated]
+            tied_share = sum(ex.tied_with_best(o) for o in ex.evaluated) / len(ranking)
             lo, hi = best.ci95
             print(
                 f"seed {seed}: exhaustive best {order_text(best.order)} {best.mean:.1f} "
@@ -88,26 +95,34 @@ def main() -> None:
                     "episodes_fraction": r.episodes_spent / ex.episodes_spent,
                     "wall_fraction": r.wall_time / ex.wall_time,
                     "orders_evaluated": len(r.evaluated),
+                    "rank": ranking.index(pick) + 1,
+                    "tied_share": tied_share,
                 }
                 s = row["strategies"][strategy]
                 print(
                     f"seed {seed}: {strategy:<8} picks {s['pick']} (exhaustive score "
                     f"{truth.mean:.1f}, {s['score_fraction']:.2f} of the best; "
-                    f"{'the best' if found else ('tied' if tie else 'not tied')}); "
+                    f"{'the best' if found else ('tied' if tie else 'not tied')}, rank "
+                    f"{s['rank']} of {len(ranking)}; {tied_share:.0%} of all orders are tied "
+                    "with the best); "
                     f"fits {s['level_fits_fraction']:.2f}, episodes "
                     f"{s['episodes_fraction']:.3f}, wall {s['wall_fraction']:.2f} of exhaustive",
                     file=sys.stderr,
                 )
             rows.append(row)
     print(f"\nbouncing5, {len(seeds)} seeds, {a.episodes} episodes, cap {a.cap}, level {a.level}")
-    print("| strategy | best or tied | best | score / best (median) | fits | episodes | wall |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(
+        "| strategy | best or tied | best | rank (median) | orders tied with the best "
+        "(median) | score / best (median) | fits | episodes | wall |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for strategy in ("greedy", "screened"):
         ss = [r["strategies"][strategy] for r in rows]
         ok = sum(s["found"] or s["tied"] for s in ss)
         med = statistics.median
         print(
             f"| {strategy} | {ok}/{len(ss)} | {sum(s['found'] for s in ss)}/{len(ss)} | "
+            f"{med(s['rank'] for s in ss):g} | {med(s['tied_share'] for s in ss):.0%} | "
             f"{med(s['score_fraction'] for s in ss):.2f} | "
             f"{med(s['level_fits_fraction'] for s in ss):.2f} | "
             f"{med(s['episodes_fraction'] for s in ss):.3f} | "
