@@ -516,7 +516,9 @@ def _run(
             + ", ".join(f"{lv} {oracle.cells[lv].mean:.1f}" for lv in levels)
             + f" → comparison level {comp}"
         )
-        # 2. fit every row (orders share levels), evaluate at comp and mismatch
+        nxt = ladder[ladder.index(comp) + 1] if ladder.index(comp) + 1 < len(ladder) else None
+        table_levels = [lv for lv in dict.fromkeys((comp, nxt, MISMATCH)) if lv is not None]
+        # 2. fit every row (orders share levels), evaluate at comp, the next rung and mismatch
         models = cfg.models()
         sweep_grid = {
             label: (
@@ -539,7 +541,7 @@ def _run(
                     row = Row(name, model, _hyper(law), _held_mean(law))
                     (root / "laws").mkdir(exist_ok=True)
                     law.save(root / "laws" / f"{name}__{model}.h5")
-                    for lv in dict.fromkeys((comp, MISMATCH)):
+                    for lv in table_levels:
                         row.cells[lv] = play(law, lv, cfg.episodes)
                     rows.append(row)
                     stamp(
@@ -579,7 +581,7 @@ def _run(
         if isinstance(ex, ProcessExecutor):
             ex.__exit__(None, None, None)
     report = _report(
-        cfg, rows, oracle, comp, levels, level_fits, time.perf_counter() - t0, models[0][0]
+        cfg, rows, oracle, comp, nxt, levels, level_fits, time.perf_counter() - t0, models[0][0]
     )
     _write(root, report, rows, oracle, comp, levels)
     return report
@@ -595,6 +597,7 @@ def _report(
     rows: list[Row],
     oracle: Row,
     comp: str,
+    nxt: str | None,
     levels: list[str],
     level_fits: dict[str, dict[str, int]],
     wall: float,
@@ -616,6 +619,7 @@ def _report(
                 "hyperparameters": r.hyper,
                 "held_out_task_error": None if not math.isfinite(r.held_out) else r.held_out,
                 "comparison": r.cells[comp].to_dict(),
+                "next": None if nxt is None else r.cells[nxt].to_dict(),
                 "mismatch": r.cells[MISMATCH].to_dict(),
                 "levels": {lv: r.cells[lv].to_dict() for lv in levels},
                 "sweep": {f"{k:g}": c.to_dict() for k, c in r.sweep.items()},
@@ -638,6 +642,7 @@ def _report(
         },
         "primary_model": primary,
         "comparison_level": comp,
+        "next_level": nxt,
         "comparison_rule": f"the hardest level of the ladder at which the oracle keeps at "
         f"least {ORACLE_SHARE:.0%} of the cap ({cfg.cap}) over {cfg.episodes} episodes",
         "mismatch_level": MISMATCH,
@@ -646,6 +651,7 @@ def _report(
         "same rule for every row)",
         "rows": out_rows,
         "findings": findings(linear, comp, held),
+        "findings_next": None if nxt is None else findings(linear, nxt, held),
         "findings_mismatch": findings(linear, MISMATCH, held),
         "level_fits": level_fits,
         "wall_time": wall,
@@ -660,6 +666,7 @@ def _fmt(c: dict[str, Any]) -> str:
 def table_markdown(rep: dict[str, Any]) -> str:
     """``table.md``: Table I with ours beside the paper's, the rule, the findings."""
     comp = rep["comparison_level"]
+    nxt = rep.get("next_level")
     cfg = rep["config"]
     primary = rep["primary_model"]
     lines = ["<!-- written by prioctl reproduce -->", "# Table I, reproduced", ""]
@@ -669,13 +676,19 @@ def table_markdown(rep: dict[str, Any]) -> str:
         f"Hits per episode: mean ± std [95 % bootstrap interval] over {cfg['episodes']} "
         f"episodes (cap {cfg['cap']}, seed {cfg['seed']}), the same episodes for every row. "
         f"Comparison level **{comp}** ({rep['comparison_rule']}); mismatch level "
-        f"**{rep['mismatch_level']}** (the simulated robot differs from the model). The "
-        "paper's columns are Kober & Peters 2012, Table I (no cap; their simulator and "
-        "robot): our numbers are in another range and are compared by rank, not value.",
+        f"**{rep['mismatch_level']}** (the simulated robot differs from the model)"
+        + (
+            f"; and the next harder rung, **{nxt}**, where the oracle falls below 90 % of the "
+            "cap (shown because the comparison level may not separate the rows)"
+            if nxt
+            else ""
+        )
+        + ". The paper's columns are Kober & Peters 2012, Table I (no cap; their simulator "
+        "and robot): our numbers are in another range and are compared by rank, not value.",
         "",
         f"| row | ours @ {comp} | paper (simulation) | ours @ {rep['mismatch_level']} | "
-        "paper (real robot) | λ | held-out task error |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "paper (real robot) | " + (f"ours @ {nxt} | " if nxt else "") + "λ | held-out task error |",
+        "| --- | --- | --- | --- | --- | " + ("--- | " if nxt else "") + "--- | --- |",
     ]
     for r in rep["rows"]:
         ps = r["paper_simulation"]
@@ -688,7 +701,8 @@ def table_markdown(rep: dict[str, Any]) -> str:
             f"{'' if ps is None or r['model'] != primary else f'{ps[0]:.2f} ± {ps[1]:.2f}'} | "
             f"{_fmt(r['mismatch'])} | "
             f"{'' if pr is None or r['model'] != primary else f'{pr[0]:.2f} ± {pr[1]:.2f}'} | "
-            f"{'' if lam is None else f'{lam:g}'} | {'' if ho is None else f'{ho:.3f}'} |"
+            + (f"{_fmt(r['next'])} | " if nxt else "")
+            + f"{'' if lam is None else f'{lam:g}'} | {'' if ho is None else f'{ho:.3f}'} |"
         )
     lin = next(r for r in rep["rows"] if r["model"] == primary)["hyperparameters"]
     lines += [
@@ -704,10 +718,10 @@ def table_markdown(rep: dict[str, Any]) -> str:
             f"Kernel rows: {h['kernel']} kernel, λ from {cfg['kernel_lam_grid']} by the same "
             f"rule, at most {cfg['kernel_max_support']} support samples per level."
         )
-    for title, key in (
-        (f"at {comp}", "findings"),
-        (f"at {rep['mismatch_level']}", "findings_mismatch"),
-    ):
+    sections = [(f"at {comp}", "findings"), (f"at {rep['mismatch_level']}", "findings_mismatch")]
+    if nxt:
+        sections.append((f"at {nxt}, the next rung", "findings_next"))
+    for title, key in sections:
         lines += ["", f"## The paper's findings in our run ({title}, {primary} rows)", ""]
         for f in rep[key]:
             verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
@@ -761,6 +775,16 @@ def _write(
                 None if pr is None else pr[1],
                 r["hyperparameters"].get("lam"),
                 r["held_out_task_error"],
+                *(
+                    [None] * 5
+                    if r["next"] is None
+                    else [
+                        r["next"]["level"],
+                        r["next"]["mean"],
+                        r["next"]["std"],
+                        *r["next"]["ci95"],
+                    ]
+                )[:5],
             ]
         )
     put(
@@ -771,6 +795,7 @@ def _write(
                 "mismatch_mean", "mismatch_std", "mismatch_ci_low", "mismatch_ci_high",
                 "paper_sim_mean", "paper_sim_std", "paper_real_mean", "paper_real_std",
                 "lam", "held_out_task_error",
+                "next_level", "next_mean", "next_std", "next_ci_low", "next_ci_high",
             ],
             table_rows,
         ),
