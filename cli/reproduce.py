@@ -73,7 +73,7 @@ def reproduce_cmd(
     which of the paper's findings hold in our numbers.
 
     The fit options are those of `prioctl fit` (--single excepted: the study fits both);
-    the kernel rows take them with --model kernel, at most 2000 support samples and the
+    the kernel rows take them with --model kernel, at most 1000 support samples and the
     lambda grid 0.01,1,100 unless --max-support / --lam-grid say otherwise.  --seed seeds
     the recording, the fits and the episodes.
     """

@@ -117,7 +117,7 @@ class StudyConfig:
     level_episodes: int = 5
     kernel: bool = True
     kernel_lam_grid: tuple[float, ...] = (1e-2, 1.0, 1e2)
-    kernel_max_support: int = 2000
+    kernel_max_support: int = 1000
     seed: int = 0
     jobs: int = 2
     quick: bool = False
