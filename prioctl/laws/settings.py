@@ -64,9 +64,9 @@ RULES: tuple[str, ...] = ("joint", "task", "task-priority")
 Which is the default was decided in closed loop (``benchmarks/study_laws.py``,
 ``docs/study.md``): at the comparison level both chose equally well for the linear laws,
 but for the kernel single model the task rule chose a nearly interpolating λ = 1e-5 whose
-held-out task error was the lowest of the grid while its null-space commands were off
-(joint error 0.16 against 0.10 at λ = 1e-2); it scored about 1 hit where λ = 1e-2 (the
-joint rule's choice) scored the cap.
+held-out task error was the lowest of the grid (0.056) while its null-space commands were
+off (joint error 0.18 against 0.096 at λ = 1e-2); it scored 1.6 hits where λ = 1e-2 (the
+joint rule's choice) scored 98.2 of 100.
 """
 
 RULE_TEXT: dict[str, str] = {
