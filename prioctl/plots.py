@@ -108,15 +108,20 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
     plt.close(fig)
 
 
-def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) -> None:
-    """Hits over λ for every row (95 % intervals), at the comparison level."""
-    plt = _plt()
+def _panels(plt: Any, rows: Sequence[Row]) -> tuple[Any, Any, list[str]]:
+    """One panel per model of the rows (linear, kernel), sharing the hits axis."""
     models = list(dict.fromkeys(r.model for r in rows if r.model != "oracle")) or ["linear"]
     fig, axes = plt.subplots(
         1, len(models), figsize=(6 * len(models), 4.5), sharey=True, constrained_layout=True,
         squeeze=False,
     )  # fmt: skip
-    axes = axes[0]
+    return fig, axes[0], models
+
+
+def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) -> None:
+    """Hits over λ for every row (95 % intervals), at the comparison level."""
+    plt = _plt()
+    fig, axes, models = _panels(plt, rows)
     for ax, model in zip(axes, models, strict=True):
         for r in rows:
             if r.model != model or not r.sweep:
@@ -149,12 +154,7 @@ def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathL
     plt = _plt()
     ladder = [lv for lv in load_preset("bouncing").evaluation.ladder if lv in levels]
     extra = [lv for lv in levels if lv not in ladder]
-    models = list(dict.fromkeys(r.model for r in rows if r.model != "oracle")) or ["linear"]
-    fig, axes = plt.subplots(
-        1, len(models), figsize=(6 * len(models), 4.5), sharey=True, constrained_layout=True,
-        squeeze=False,
-    )  # fmt: skip
-    axes = axes[0]
+    fig, axes, models = _panels(plt, rows)
     xl = np.arange(len(ladder))
     xe = len(ladder) + 0.5 + np.arange(len(extra))
     for ax, model in zip(axes, models, strict=True):
