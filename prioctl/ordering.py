@@ -436,7 +436,8 @@ def search(
             UserWarning,
             stacklevel=2,
         )
-        top = None if top >= 1 else top
+        if isinstance(top, int) and not isinstance(top, bool) and top >= 1:
+            top = None  # ignored; a bad value is still refused below
     t0 = time.perf_counter()
     d, opened = _load(demos)
     try:
