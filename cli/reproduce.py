@@ -33,7 +33,9 @@ from .fit import order_fit_options, settings_from
     "--episodes",
     type=click.IntRange(min=1),
     default=None,
-    help="Episodes per row and level [default: 20; --quick 3].",
+    help="Episodes per row at the comparison, mismatch and next harder levels "
+    "[default: 20; --quick 3]; the λ sweep and the other levels use 4 per point "
+    "(levels.csv says how many).",
 )
 @click.option(
     "--cap",

@@ -23,7 +23,8 @@ from .fit import order_fit_options, settings_from
     "(the rest in the order of --primitives) scores the most hits, then swap neighbours while "
     "a swap scores more; at most n(n+1)/2 - (n-1) + n(n-1) evaluations. screened: fit every order "
     "(fits only), rank by held-out task-space error, evaluate the --top best (ours, not "
-    "the paper's).",
+    "the paper's); above 6 primitives the ranking runs over the orders greedy visits "
+    "with the held-out error as its score.",
 )
 @click.option(
     "--primitives",
@@ -60,6 +61,7 @@ from .fit import order_fit_options, settings_from
     help="screened: evaluate this many of the best-ranked orders [default: 3].",
 )
 @click.option("--force", is_flag=True, help="Allow exhaustive search above 8 primitives.")
+@click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -80,6 +82,7 @@ def search_cmd(
     cap: int | None,
     top: int | None,
     force: bool,
+    overwrite: bool,
     jobs: int,
     as_json: bool,
     quiet: bool,
@@ -94,15 +97,21 @@ def search_cmd(
     count of level fits is reported.  --seed seeds every random choice, the fits' and the
     episodes' (--episode-seed sets the episodes' apart).
     """
-    from prioctl.ordering import save_search, search
+    from prioctl.ordering import check_previous_search, save_search, search
 
     settings = settings_from(opts)
     if top is not None and top < 1:
         raise click.BadParameter(f"expected an integer >= 1, got {top}", param_hint="--top")
+    if top is not None and strategy != "screened":
+        click.echo(
+            f"warning: --top applies to --strategy screened only; ignored for {strategy}", err=True
+        )
+        top = None
     if output is not None:
         from prioctl.io.atomic import check_output_dir
 
         check_output_dir(output)
+        check_previous_search(output, overwrite)
     res = search(
         demos,
         strategy,
@@ -118,7 +127,7 @@ def search_cmd(
         progress=False if quiet else None,
     )
     if output is not None:
-        save_search(res, output)
+        save_search(res, output, overwrite=overwrite)
     if as_json:
         click.echo(json.dumps(res.to_dict(), ensure_ascii=False))
     else:

@@ -162,7 +162,7 @@ class SearchResult:
     def evaluated(self) -> list[OrderScore]:
         """The evaluated orders, most hits first."""
         ev = [o for o in self.orders if o.evaluated]
-        return sorted(ev, key=lambda o: (-o.mean, o.held_out))
+        return sorted(ev, key=lambda o: (-o.mean, _nan_last(o.held_out)))
 
     @property
     def best(self) -> OrderScore:
@@ -220,6 +220,10 @@ class SearchResult:
             f"{self.cv_level_fits}, episodes {self.episodes_spent}, {self.wall_time:.0f} s"
         )
         return out
+
+
+def _nan_last(x: float) -> float:
+    return x if math.isfinite(x) else math.inf
 
 
 def _jsonable(v: Any) -> Any:
@@ -429,6 +433,8 @@ def search(
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise InvalidParameterError("jobs", "search", "an integer ≥ 1", jobs)
     if strategy in STRATEGIES and strategy != "screened" and top is not None:
+        if isinstance(top, bool) or not isinstance(top, int) or top < 1:
+            raise InvalidParameterError("top", "search", "an integer ≥ 1", top)
         import warnings
 
         warnings.warn(
@@ -436,17 +442,18 @@ def search(
             UserWarning,
             stacklevel=2,
         )
-        if isinstance(top, int) and not isinstance(top, bool) and top >= 1:
-            top = None  # ignored; a bad value is still refused below
+        top = None
     t0 = time.perf_counter()
     d, opened = _load(demos)
     try:
-        prims = _check_order(primitives, d)
+        prims = _check_order(
+            primitives, d, option="--primitives", param="primitives", owner="search"
+        )
         _check(strategy, len(prims), top, force, episodes)
         k_top = DEFAULT_TOP if top is None else top
-        fitter = _Fitter(d, cfg, prims)
         pre = d.preset
         lvl = pre.evaluation.level(level, where=f"the preset {pre.path}")
+        fitter = _Fitter(d, cfg, prims)
         cap_v = pre.evaluation.cap if cap is None else cap
         scores: dict[Order, OrderScore] = {}
 
@@ -533,23 +540,44 @@ def search(
             d.close()
 
 
-def save_search(result: SearchResult, out: str | os.PathLike[str]) -> list[Path]:
+SEARCH_OUTPUTS: tuple[str, ...] = ("search.json", "search.md", "laws")
+"""What :func:`save_search` writes into its folder."""
+
+
+def save_search(
+    result: SearchResult, out: str | os.PathLike[str], *, overwrite: bool = False
+) -> list[Path]:
     """Write ``search.json``, ``search.md`` and every evaluated order's law
-    (``laws/hit-move-orient.h5``) into the directory ``out`` (each file atomically)."""
+    (``laws/hit-move-orient.h5``) into the folder ``out``.
+
+    Everything is written into a hidden temporary folder first and moved in at the end
+    (``laws/`` as a whole, so no law of an earlier search stays beside the new ones).  A
+    folder that holds a previous search is refused unless ``overwrite``."""
     import json
 
-    from prioctl.io.atomic import atomic_path
+    from prioctl.io.atomic import check_output_dir, staged_folder
 
     root = Path(out)
-    (root / "laws").mkdir(parents=True, exist_ok=True)
-    written = []
-    for o in result.evaluated:
-        if o.law is not None:
-            written.append(o.law.save(root / "laws" / f"{'-'.join(o.order)}.h5"))
-    with atomic_path(root / "search.json") as tmp:
-        tmp.write_text(json.dumps(result.to_dict(), indent=1, ensure_ascii=False) + "\n")
-    written.append(root / "search.json")
-    with atomic_path(root / "search.md") as tmp:
-        tmp.write_text("```\n" + "\n".join(result.lines()) + "\n```\n")
-    written.append(root / "search.md")
-    return written
+    check_previous_search(root, overwrite)
+    check_output_dir(root)
+    with staged_folder(root) as work:
+        (work / "laws").mkdir()
+        for o in result.evaluated:
+            if o.law is not None:
+                o.law.save(work / "laws" / f"{'-'.join(o.order)}.h5")
+        (work / "search.json").write_text(
+            json.dumps(result.to_dict(), indent=1, ensure_ascii=False) + "\n"
+        )
+        (work / "search.md").write_text("```\n" + "\n".join(result.lines()) + "\n```\n")
+        names = sorted(p.name for p in (work / "laws").iterdir())
+    return [root / "laws" / n for n in names] + [root / "search.json", root / "search.md"]
+
+
+def check_previous_search(out: Path, overwrite: bool) -> None:
+    """Refuse a folder that holds a previous search (before any work) unless ``overwrite``."""
+    held = [n for n in SEARCH_OUTPUTS if (Path(out) / n).exists()]
+    if held and not overwrite:
+        raise SearchError(
+            f"{out} holds a previous search ({', '.join(held)}); use --overwrite to replace "
+            "it, or -o another folder"
+        )

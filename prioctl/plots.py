@@ -173,7 +173,14 @@ def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathL
                     xe, f[:, 0], yerr=f[:, 1:].T, marker="s", capsize=2, ls="none",
                     color=line.lines[0].get_color(),
                 )  # fmt: skip
-        ax.set_xticks([*xl, *xe], [*ladder, *extra])
+        law_rows = [r for r in rows if r.model == model]
+        ax.set_xticks(
+            [*xl, *xe],
+            [
+                f"{lv}\n{len(law_rows[0].cells[lv].hits)} ep." if law_rows else lv
+                for lv in [*ladder, *extra]
+            ],
+        )
         if extra:
             ax.axvline(len(ladder) - 0.25, color="0.7", lw=1)
         ax.set_title(f"{model} rows and the oracle")

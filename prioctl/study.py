@@ -25,9 +25,7 @@ import itertools
 import json
 import math
 import os
-import shutil
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -357,7 +355,11 @@ def findings(
             "ours": len(beat),
             "higher_mean": len(higher),
             "worse": len(worse),
-            "holds": len(beat) >= PAPER_BEAT_SINGLE,
+            # decided by separated intervals only: True when enough orders beat the single
+            # model, False when so many are beaten by it that enough can no longer beat it
+            "holds": True
+            if len(beat) >= PAPER_BEAT_SINGLE
+            else (False if len(orders) - len(worse) < PAPER_BEAT_SINGLE else None),
             "text": f"{len(beat)} of the six orders beat the single model ({single.mean:.1f} "
             f'hits; "beat": their 95 % intervals do not overlap), {len(higher)} have a '
             f'higher mean and {len(worse)} are beaten by it. The paper: "all but two" '
@@ -415,7 +417,7 @@ def reproduce(
     end, so a failed or interrupted run leaves ``out`` as it was.  A previous study there
     is replaced only with ``force=True``.
     """
-    from prioctl.io.atomic import check_output_dir
+    from prioctl.io.atomic import check_output_dir, staged_folder
     from prioctl.preset import load_preset
 
     cfg = config or StudyConfig()
@@ -441,29 +443,10 @@ def reproduce(
     levels = [*ladder, *(n for n in ev.levels if n not in ladder)]
     if MISMATCH not in levels:
         raise InvalidParameterError("preset", "reproduce", f"a level named {MISMATCH!r}", levels)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    root = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
-    try:
+    with staged_folder(final) as root:
         report = _run(cfg, root, levels, ladder, progress, stamp, t0)
-        _publish(root, final)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
     stamp(f"wrote {final}/: table.md, table.json, table.csv, table.png, sweep.*, levels.*")
     return report
-
-
-def _publish(work: Path, final: Path) -> None:
-    """Move the finished study from ``work`` into ``final`` (file by file, atomically;
-    ``laws/`` as a whole)."""
-    final.mkdir(parents=True, exist_ok=True)
-    for f in sorted(work.iterdir()):
-        if f.is_dir():
-            target = final / f.name
-            if target.exists():
-                shutil.rmtree(target)
-            os.replace(f, target)
-        else:
-            os.replace(f, final / f.name)
 
 
 def _run(

@@ -135,8 +135,23 @@ def test_findings_ties_are_undecided_not_the_papers_order() -> None:
     assert f["best_order"]["holds"] is None
     assert f["hit_on_top"]["holds"] is None
     assert f["beat_single"]["ours"] == 0
+    assert f["beat_single"]["holds"] is None  # nothing separated: undecided, not False
     sw = f["swap_best"]
     assert sw["holds"] is None  # lower means, but not separated
+
+
+def test_findings_single_model_beats_enough_orders_to_refute() -> None:
+    hits = {r: [20, 21, 20] for r in PAPER_ROWS}
+    hits["single"] = [10, 11, 10]
+    for r in ("hit-orient-move", "move-hit-orient", "move-orient-hit"):
+        hits[r] = [2, 3, 2]  # three orders below the single model, separated
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    beat = f["beat_single"]
+    assert beat["ours"] == 3 and beat["worse"] == 3
+    assert beat["holds"] is False  # at most 3 of 6 can beat it: "all but two" fails
+    hits["move-orient-hit"] = [10, 11, 10]  # now tied with the single model
+    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    assert f["beat_single"]["ours"] == 3 and f["beat_single"]["holds"] is None
 
 
 def test_findings_swap_that_does_not_lower() -> None:
@@ -174,6 +189,24 @@ def test_output_that_is_a_file(tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["reproduce", "--quick", "-o", str(f)])
     assert r.exit_code == 1 and "is a file" in r.output and "Traceback" not in r.output
     assert f.read_text() == "keep"
+
+
+def test_output_that_is_not_writable(tmp_path: Path) -> None:
+    import os
+
+    from cli.main import cli
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:  # as root, permissions do not stop us: /proc takes no new files either
+        target = Path("/proc/prioctl-test/out") if os.access(locked, os.W_OK) else locked / "out"
+        r = CliRunner().invoke(cli, ["reproduce", "--quick", "-o", str(target)])
+        assert r.exit_code == 1 and "not writable" in r.output and "Traceback" not in r.output
+        assert len(r.output.strip().splitlines()) == 1
+        assert list(locked.iterdir()) == [] and not target.exists()
+    finally:
+        locked.chmod(0o700)
 
 
 @pytest.mark.parametrize("held", ["table.json", "demos.h5"])

@@ -229,13 +229,71 @@ def test_cli_output_that_is_a_file_or_unwritable(demos: Path, tmp_path: Path) ->
     try:
         import os
 
-        if os.access(locked, os.W_OK):  # root: permissions do not stop us
-            pytest.skip("running as root")
-        r = _cli(["search", str(demos), "--lam", "1", "-o", str(locked / "out")])
-        assert r.exit_code == 1 and "not writable" in r.output
-        assert list(locked.iterdir()) == []
+        # as root, permissions do not stop us: /proc takes no new files either
+        target = Path("/proc/prioctl-test/out") if os.access(locked, os.W_OK) else locked / "out"
+        r = _cli(["search", str(demos), "--lam", "1", "-o", str(target)])
+        assert r.exit_code == 1 and "not writable" in r.output and "Traceback" not in r.output
+        assert len(r.output.strip().splitlines()) == 1
+        assert list(locked.iterdir()) == [] and not target.exists()
     finally:
         locked.chmod(0o700)
+
+
+def test_library_bad_strategy_and_primitives_name_the_argument(demos: Path) -> None:
+    from prioctl.errors import PrioctlError
+
+    with pytest.raises(PrioctlError, match="strategy") as e:
+        search(demos, "bogus", lam=1.0, progress=False)
+    assert "exhaustive" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(PrioctlError, match="--primitives") as e:
+        search(demos, "greedy", primitives="hit,bogus", lam=1.0, progress=False)
+    assert "bogus" in str(e.value)
+    with pytest.raises(PrioctlError, match="primitives") as e:
+        search(demos, "greedy", primitives="hit,hit", lam=1.0, progress=False)
+    assert "search" in str(e.value) and "fit_law" not in str(e.value)
+    with pytest.raises(PrioctlError, match="top"):
+        search(demos, "greedy", lam=1.0, top=0, progress=False)  # refused, not "ignored"
+
+
+def test_cli_top_outside_screened_is_one_warning_line(demos: Path) -> None:
+    args = ["search", str(demos), "--strategy", "greedy", "--primitives", "hit,move"]
+    r = _cli([*args, "--lam", "1", "--episodes", "1", "--cap", "1", "--top", "2", "--quiet"])
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.output.splitlines() if "--top" in ln]
+    assert len(warn) == 1 and warn[0].startswith("warning:") and "screened" in warn[0]
+    assert "UserWarning" not in r.output
+
+
+def test_save_search_refuses_a_previous_search_and_replaces_it_whole(
+    demos: Path, tmp_path: Path
+) -> None:
+    from prioctl.errors import PrioctlError
+    from prioctl.ordering import save_search
+
+    out = tmp_path / "deep" / "res"
+    kw = {"lam": 1.0, "episodes": 1, "cap": 1, "progress": False}
+    a = search(demos, "exhaustive", primitives="hit,move,orient", **kw)
+    save_search(a, out)
+    assert len(list((out / "laws").iterdir())) == 6
+    before = (out / "search.json").read_bytes()
+    b = search(demos, "exhaustive", primitives="hit,move", **kw)
+    with pytest.raises(PrioctlError, match="previous search"):
+        save_search(b, out)
+    assert (out / "search.json").read_bytes() == before
+    save_search(b, out, overwrite=True)
+    names = sorted(p.name for p in (out / "laws").iterdir())
+    assert names == ["hit-move.h5", "move-hit.h5"]  # no law of the earlier search stays
+    assert json.loads((out / "search.json").read_text())["orders_evaluated"] == 2
+    assert [p.name for p in out.parent.iterdir()] == ["res"]  # no staging folder left
+
+
+def test_cli_refuses_a_previous_search_before_any_work(demos: Path, tmp_path: Path) -> None:
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "search.json").write_text("{}")
+    r = _cli(["search", str(demos), "--lam", "1", "-o", str(out)])
+    assert r.exit_code == 1 and "--overwrite" in r.output and "Traceback" not in r.output
+    assert (out / "search.json").read_text() == "{}"
 
 
 def test_cli_json_and_outputs(demos: Path, tmp_path: Path) -> None:

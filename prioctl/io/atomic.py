@@ -116,3 +116,29 @@ def check_output_dir(path: Path) -> None:
         ) from None
     os.close(fd)
     os.unlink(probe)
+
+
+@contextlib.contextmanager
+def staged_folder(final: Path) -> Iterator[Path]:
+    """Build a folder's outputs in a hidden temporary folder, then move them into ``final``.
+
+    Yields the temporary folder (beside ``final``, in its nearest existing ancestor).  When
+    the block finishes, every member is moved into ``final`` (created then): files
+    atomically, sub-folders as a whole, replacing what was there under the same names.  When
+    it raises, the temporary folder is removed and ``final`` is left as it was (not even
+    created)."""
+    final = Path(final)
+    anchor = final.parent if str(final.parent) else Path(".")
+    while not anchor.exists() and anchor.parent != anchor:
+        anchor = anchor.parent
+    work = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=anchor))
+    try:
+        yield work
+        final.mkdir(parents=True, exist_ok=True)
+        for f in sorted(work.iterdir()):
+            target = final / f.name
+            if f.is_dir() and target.exists():
+                shutil.rmtree(target)
+            os.replace(f, target)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)

@@ -604,7 +604,16 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _check_order(order: Sequence[str] | str | None, demos: Demos) -> tuple[str, ...]:
+def _check_order(
+    order: Sequence[str] | str | None,
+    demos: Demos,
+    *,
+    option: str = "--order",
+    param: str = "order",
+    owner: str = "fit_law",
+) -> tuple[str, ...]:
+    """The primitives of ``order`` (default: the preset's recorded ones, in its order);
+    errors name the ``option`` (CLI), ``param`` and ``owner`` (Python) they came from."""
     names = demos.primitives
     if order is None:
         return tuple(n for n in demos.preset.primitive_names if n in names)
@@ -613,10 +622,10 @@ def _check_order(order: Sequence[str] | str | None, demos: Demos) -> tuple[str, 
     seen: set[str] = set()
     for n in seq:
         if n not in preset_names:
-            raise UnknownNameError("primitive", n, preset_names, where="--order")
+            raise UnknownNameError("primitive", n, preset_names, where=option)
         if n in seen:
             raise InvalidParameterError(
-                "order", "fit_law", "a list of distinct primitives", ",".join(seq)
+                param, owner, "a list of distinct primitives", ",".join(seq)
             )
         if n not in names:
             raise UnknownNameError(
@@ -624,7 +633,7 @@ def _check_order(order: Sequence[str] | str | None, demos: Demos) -> tuple[str, 
             )
         seen.add(n)
     if not seq:
-        raise InvalidParameterError("order", "fit_law", "at least one primitive", order)
+        raise InvalidParameterError(param, owner, "at least one primitive", order)
     return seq
 
 
