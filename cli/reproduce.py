@@ -47,7 +47,7 @@ from .fit import order_fit_options, settings_from
     "--seconds",
     type=click.FloatRange(min=0, min_open=True),
     default=None,
-    help="Recording per primitive [s] [default: 30; --quick 3].",
+    help="Seconds of recording per primitive [default: 30; --quick 3].",
 )
 @click.option("--no-kernel", is_flag=True, help="Leave out the linear+rbf kernel rows.")
 @click.option("--force", is_flag=True, help="Replace a previous study in the output folder.")

@@ -255,7 +255,11 @@ class DMP:
             x: ``(N, n_dims)`` or ``(N,)`` positions [m].
             xd: Velocities [m/s] like ``x``; default ``np.gradient`` of ``x``.
             xdd: Accelerations [m/s^2] like ``x``; default ``np.gradient`` of ``xd``.
-            n_basis, alpha_z, alpha_g, beta_g, basis_width: See ``DMPParameters``.
+            n_basis: Number of basis functions.
+            alpha_z: Canonical-system constant (see ``DMPParameters``).
+            alpha_g: Goal attractor gain (see ``DMPParameters``).
+            beta_g: Stiffness ratio; None gives alpha_g / 4 (critical damping).
+            basis_width: Width factor of the basis functions (see ``DMPParameters``).
             method: ``"lwr"`` or ``"ridge"``.
             ridge: Relative ridge for ``method="ridge"``.
             amplitude_tol: Relative net-displacement threshold of the amplitude rule.

@@ -1,0 +1,142 @@
+"""The documentation (issue 10): the file-format tables generated from the schemas agree
+with real files, the worked examples run and assert what their pages claim, and every page
+of the site is in its navigation."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import h5py
+import pytest
+
+from prioctl.io.layout import load_layout
+from prioctl.io.layout_doc import layout_markdown, layout_rows, path_pattern
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+SCHEMAS = sorted((ROOT / "schemas").glob("*.schema.json"))
+
+
+def _formats() -> list[str]:
+    out = []
+    for p in SCHEMAS:
+        m = re.fullmatch(r"(.+)-([0-9]+)\.schema\.json", p.name)
+        assert m, p.name
+        out.append(f"{m.group(1)}/{m.group(2)}")
+    return out
+
+
+def _members(path: Path) -> set[str]:
+    """Every group, dataset and attribute of a real file, in the tables' notation."""
+    out = {"/"}
+    with h5py.File(path, "r") as f:
+        out.update(f"/@{a}" for a in f.attrs)
+
+        def visit(name: str, obj: object) -> None:
+            p = "/" + name
+            out.add(p)
+            out.update(f"{p}@{a}" for a in obj.attrs)  # type: ignore[attr-defined]
+
+        f.visititems(visit)
+    return out
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from prioctl.laws.fit import fit_law
+    from prioctl.recorder import record
+
+    tmp = tmp_path_factory.mktemp("formats")
+    demos = record(tmp / "demos.h5", seconds=1.5, seed=3, progress=False)
+    lin = fit_law(demos, "hit,move,orient", lam="auto", folds=2, lam_grid=(1.0, 10.0))
+    ker = fit_law(demos, "move,hit,orient", model="kernel", lam=1.0, max_support=100, folds=2)
+    return {
+        "demos/1": demos,
+        "law/2": lin.save(tmp / "linear.h5"),
+        "law/2 kernel": ker.save(tmp / "kernel.h5"),
+    }
+
+
+def test_every_format_has_its_generated_table_on_the_page() -> None:
+    page = (DOCS / "formats.md").read_text()
+    for fmt in _formats():
+        assert f"<!-- layout: {fmt} -->" in page, fmt
+        table = layout_markdown(fmt)
+        layout = load_layout(fmt)
+        # every attribute and dataset the schema names appears in the table
+        text = repr(layout)
+        for name in re.findall(r"'([A-Za-z_][A-Za-z0-9_]*)': \{'dtype'", text):
+            assert f"@{name}`" in table or f"/{name}`" in table, (fmt, name)
+
+
+@pytest.mark.parametrize("kind", ["demos/1", "law/2", "law/2 kernel"])
+def test_generated_tables_agree_with_real_files(files: dict[str, Path], kind: str) -> None:
+    fmt = kind.split()[0]
+    real = _members(files[kind])
+    rows = list(layout_rows(fmt))
+    patterns = [(r, path_pattern(r["path"])) for r in rows]
+    # every member of a real file is a row of the table (no undocumented member) ...
+    with_unit = [p for r, p in patterns if r["kind"] == "dataset" and r["unit"]]
+
+    def documented(m: str) -> bool:
+        if m.endswith("@unit") and any(p.match(m[: -len("@unit")]) for p in with_unit):
+            return True  # the unit column: the dataset's `unit` attribute
+        return any(p.match(m) for _, p in patterns)
+
+    undocumented = sorted(m for m in real if not documented(m))
+    assert undocumented == []
+    # ... and every required row (below required groups only) is in the real file
+    optional_groups = [r["path"] for r in rows if r["kind"] == "group" and r["required"] == "no"]
+    for r, p in patterns:
+        below_optional = any(r["path"].startswith(g + "/") or r["path"].startswith(g + "@")
+                             for g in optional_groups)  # fmt: skip
+        if r["required"] == "yes" and not below_optional:
+            assert any(p.match(m) for m in real), r["path"]
+
+
+def test_tables_state_dtype_shape_and_unit() -> None:
+    rows = {r["path"]: r for r in layout_rows("demos/1")}
+    t = rows["/primitives/<name>/t"]
+    assert (t["kind"], t["dtype"], t["shape"], t["unit"]) == ("dataset", "float64", "(T)", "s")
+    q0 = rows["/teacher@q0"]
+    assert (q0["kind"], q0["shape"], q0["unit"]) == ("attribute", "(nq)", "rad")
+
+
+# -- worked examples -----------------------------------------------------------------------
+def _example(name: str) -> ModuleType:
+    path = DOCS / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+EXAMPLES = sorted(p.stem for p in (DOCS / "examples").glob("*.py"))
+
+
+def test_every_example_has_a_page_in_the_nav() -> None:
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for name in EXAMPLES:
+        assert (DOCS / "examples" / f"{name}.md").exists(), name
+        assert f"examples/{name}.md" in nav, name
+
+
+def test_every_page_is_in_the_nav() -> None:
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for page in DOCS.rglob("*.md"):
+        rel = page.relative_to(DOCS).as_posix()
+        assert rel in nav, rel
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_example_runs_and_holds_its_claims(name: str) -> None:
+    """Each script asserts what its page claims; --quick keeps it short."""
+    result = _example(name).main(["--quick"])
+    assert isinstance(result, dict) and result
