@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -49,6 +50,13 @@ import click
     is_flag=True,
     help="Evaluate a law fitted on another robot than the preset's.",
 )
+@click.option(
+    "--plot",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Draw the first episode (episode 0) to this PNG: ball and racket heights, "
+    "planned hit times and hits against time.  Needs matplotlib (the plots extra).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def eval_cmd(
     law: Path | None,
@@ -63,6 +71,7 @@ def eval_cmd(
     as_json: bool,
     save_trajectories: Path | None,
     allow_robot_mismatch: bool,
+    plot: Path | None,
     quiet: bool,
 ) -> None:
     """Count bounces until a miss, over seeded episodes (the paper's Sect. IV metric).
@@ -91,6 +100,8 @@ def eval_cmd(
         from prioctl.io.atomic import check_writable
 
         check_writable(save_trajectories)
+    if plot is not None:
+        _check_plot(plot)
     res = evaluate(
         law,
         oracle=oracle,
@@ -106,7 +117,14 @@ def eval_cmd(
     )
     if save_trajectories is not None:
         save(res, save_trajectories)
+    drawn = None
+    if plot is not None:
+        drawn = _plot_first(
+            res, plot, law, oracle, preset_name, seed, cap, level, allow_robot_mismatch
+        )
     if as_json:
+        if drawn is not None:  # on stderr: stdout stays one JSON object
+            click.echo(drawn, err=True)
         click.echo(json.dumps(res.to_dict()))
         return
     d = res.to_dict()
@@ -125,6 +143,8 @@ def eval_cmd(
             f"mean {te['mean']:.3f}"
         )
     click.echo("end reasons: " + ", ".join(f"{k} {v}" for k, v in d["end_reason_counts"].items()))
+    if drawn is not None:
+        click.echo(drawn)
 
 
 def _levels(law: Path | None, preset_name: str | None) -> list[str]:
@@ -139,3 +159,52 @@ def _levels(law: Path | None, preset_name: str | None) -> list[str]:
         rank = f"ladder {ev.ladder.index(name)}" if name in ev.ladder else "off the ladder"
         out.append(f"  {name:<{width}}  {rank:<14}  {lvl.description}")
     return out
+
+
+def _check_plot(path: Path) -> None:
+    """Before any work: a .png name that can be written, and matplotlib installed."""
+    from prioctl.errors import InvalidParameterError
+    from prioctl.io.atomic import check_writable
+    from prioctl.plots import require_matplotlib
+
+    if path.suffix.lower() != ".png":
+        raise InvalidParameterError("--plot", "prioctl eval", "a file name ending in .png", path)
+    require_matplotlib()
+    check_writable(path)
+
+
+def _plot_first(
+    res: Any,
+    path: Path,
+    law: Path | None,
+    oracle: bool,
+    preset_name: str | None,
+    seed: int,
+    cap: int | None,
+    level: str | None,
+    allow_robot_mismatch: bool,
+) -> str:
+    """Draw episode 0 of the evaluation: its kept trajectory, or the episode played again
+    (the same episode: same task, same machinery, bit-identical)."""
+    from prioctl.plots import plot_episode
+    from prioctl.render import play_episode
+
+    first = res.episodes[0]
+    if first.trajectory is None:
+        first = play_episode(
+            law,
+            oracle=oracle,
+            preset=preset_name,
+            seed=seed,
+            episode=0,
+            cap=cap,
+            level=level,
+            allow_robot_mismatch=allow_robot_mismatch,
+        )
+    who = "oracle" if oracle else Path(str(law)).name
+    title = (
+        f"{who}, episode 0 (seed {seed}): {first.hits} hits, ended by {first.end_reason} "
+        f"at {first.duration:.2f} s, level {first.level}"
+    )
+    plot_episode(first, path, title=title)
+    return f"episode 0 ({first.hits} hits, {first.end_reason}) drawn to {path}"

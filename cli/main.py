@@ -54,6 +54,7 @@ def _register() -> None:
     from .fit import fit
     from .inspect_file import inspect_file
     from .record import record
+    from .render import render_cmd
     from .reproduce import reproduce_cmd
     from .robot import robot
     from .search import search_cmd
@@ -66,6 +67,7 @@ def _register() -> None:
     cli.add_command(inspect_file)
     cli.add_command(search_cmd)
     cli.add_command(reproduce_cmd)
+    cli.add_command(render_cmd)
 
 
 _register()

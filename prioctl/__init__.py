@@ -33,6 +33,7 @@ _LAZY = {
     "search": ("prioctl.ordering", "search"),
     "SearchResult": ("prioctl.ordering", "SearchResult"),
     "FitSettings": ("prioctl.laws.settings", "FitSettings"),
+    "render": ("prioctl.render", "module"),  # the module, callable: prioctl.render(...)
 }
 
 
@@ -75,6 +76,7 @@ __all__ = [
     "load_law",
     "load_preset",
     "record",
+    "render",
     "search",
     "validate_file",
 ]

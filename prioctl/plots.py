@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from prioctl.sim.bouncing import EpisodeResult
     from prioctl.study import Row
 
 
@@ -189,3 +190,86 @@ def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathL
     axes[0].set_ylabel("hits")
     fig.savefig(path, format="png", dpi=100)
     plt.close(fig)
+
+
+def plot_episode(
+    result: EpisodeResult, path: str | os.PathLike[str], *, title: str | None = None
+) -> dict[str, list[float]]:
+    """One episode against time: ball and racket heights, the planned hit times and the
+    hits (above), the hits so far (below).
+
+    A planned hit time is the hit time of a plan that came due: the plan in force at the
+    tick its hit time fell in (the strategy replans a bounce while the filter's estimate
+    improves, up to 60 ms before its hit).  The PNG is written atomically and
+    carries what was drawn in its text chunks ``hit_times`` and ``planned_hit_times``
+    (JSON lists [s]).
+
+    Args:
+        result: an episode played with its trajectory kept
+            (``evaluate(..., keep_trajectories=True)`` or
+            :func:`prioctl.render.play_episode`).
+        path: the PNG file to write.
+        title: the figure's title (default: hits and end reason).
+
+    Returns:
+        The times drawn, read back from the plot: ``hit_times`` and
+        ``planned_hit_times`` [s].
+
+    Raises:
+        PrioctlError: the result has no trajectory, or matplotlib is missing.
+    """
+    import json
+
+    from prioctl.errors import PrioctlError
+    from prioctl.io.atomic import atomic_path
+
+    traj = result.trajectory
+    if traj is None or not {"t", "ball", "racket", "t_hit"} <= set(traj):
+        raise PrioctlError(
+            "plot_episode needs the episode's trajectory with ball, racket and t_hit: play it "
+            "with evaluate(..., keep_trajectories=True) or prioctl.render.play_episode"
+        )
+    plt = _plt()
+    t = np.asarray(traj["t"])  # (K,) [s]
+    ball, racket = np.asarray(traj["ball"]), np.asarray(traj["racket"])  # (K, 3) [m]
+    t_hit = np.asarray(traj["t_hit"])  # (K,) [s], NaN without a plan
+    due = (t[:-1] < t_hit[:-1]) & (t_hit[:-1] <= t[1:])  # NaN (no plan) compares False
+    planned = [float(x) for x in t_hit[:-1][due]]
+    hits = np.asarray(result.hit_times, dtype=np.float64)
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(9, 5.5), sharex=True, height_ratios=(3, 1), constrained_layout=True
+    )
+    ax.plot(t, ball[:, 2], color="#ff8c00", lw=1.2, label="ball height")
+    ax.plot(t, racket[:, 2], color="#1f77b4", lw=1.2, label="racket height")
+    lines = ax.vlines(
+        planned, 0, 1, transform=ax.get_xaxis_transform(), colors="0.55", linestyles=":",
+        lw=1, label="planned hit time",
+    )  # fmt: skip
+    (dots,) = ax.plot(hits, np.interp(hits, t, ball[:, 2]), "o", color="#d62728", ms=4, label="hit")
+    ax.set_ylabel("height [m]")
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.18 * (hi - lo))  # room for the legend above the apexes
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax2.step(
+        [0.0, *hits, float(t[-1]) if t.size else 0.0],
+        [0, *range(1, hits.size + 1), hits.size],
+        where="post",
+        color="#d62728",
+    )
+    ax2.vlines(planned, 0, 1, transform=ax2.get_xaxis_transform(), colors="0.55", ls=":", lw=1)
+    ax2.set_ylabel("hits")
+    ax2.yaxis.get_major_locator().set_params(integer=True)
+    ax2.set_xlabel("time [s]")
+    ax.set_title(
+        title or f"{result.hits} hits, ended by {result.end_reason} at {result.duration:.2f} s "
+        f"(level {result.level})"
+    )  # fmt: skip
+    drawn = {
+        "hit_times": [float(x) for x in dots.get_xdata()],
+        "planned_hit_times": [float(seg[0][0]) for seg in lines.get_segments()],
+    }
+    meta = {key: json.dumps(val) for key, val in drawn.items()}
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100, metadata=meta)
+    plt.close(fig)
+    return drawn

@@ -29,6 +29,7 @@ add, with their own streams so that episode k of a level is the same for every c
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -82,6 +83,11 @@ class EpisodeResult:
         task_sq: per task component, Σ over ticks of (J u + J̇q̇ − ẍ)² of the commanded u
             (the closed-loop task-space error's numerator), (M,).
         desired_sq: per task component, Σ over ticks of ẍ², (M,).
+        hit_times: the simulated time of each hit [s], in order (``hits`` entries).
+        trajectory: with ``keep_trajectory``, per control tick: ``t`` [s], ``q`` (nv,)
+            [rad] at t; after the tick's step ``ball`` and ``racket`` (site) positions
+            (3,) [m]; ``ball_est`` the filter's ball position (NaN before it is ready);
+            ``t_hit`` [s] the hit time of the plan in force (NaN without a plan).
     """
 
     hits: int
@@ -95,6 +101,7 @@ class EpisodeResult:
     level: str = "calm"
     task_sq: list[float] = field(default_factory=list)
     desired_sq: list[float] = field(default_factory=list)
+    hit_times: list[float] = field(default_factory=list)
 
     def task_error(self, slices: list[slice] | None = None) -> list[float]:
         """Closed-loop task-space error: per task (``slices`` of the stacked components; None:
@@ -269,9 +276,16 @@ class BouncingEpisode:
         cap: int | None = None,
         keep_trajectory: bool = False,
         level: DisturbanceLevel | None = None,
+        on_tick: Callable[[float, int], object] | None = None,
     ) -> EpisodeResult:
         """Play one episode with ``controller`` at a level of difficulty (default: the
-        preset's default level)."""
+        preset's default level).
+
+        ``on_tick(t, hits)``, when given, is called after every control tick's physics
+        step with the simulated time t [s] of the state now in ``self.sim`` and the hits
+        so far (a renderer's frame hook).  It must not change the simulation; without it
+        the episode runs exactly as before.
+        """
         sim, robot, ev, strat = self.sim, self.robot, self.ev, self.strategy
         lvl = ev.level() if level is None else level
         cap = ev.cap if cap is None else cap
@@ -304,6 +318,7 @@ class BouncingEpisode:
         epoch = 0  # filter restarts seen when the current plan was made from the model
         from_model = False
         hits, clipped = 0, 0
+        hit_times: list[float] = []
         last_hit_t = -1.0
         prev_vz = float(vel[2])
         apex_errors: list[float] = []
@@ -311,8 +326,11 @@ class BouncingEpisode:
         predicted_now: list[float] | None = None
         reason = "timeout"
         traj: dict[str, list[Any]] | None = (
-            {"t": [], "q": [], "ball": [], "ball_est": []} if keep_trajectory else None
+            {"t": [], "q": [], "ball": [], "ball_est": [], "racket": [], "t_hit": []}
+            if keep_trajectory
+            else None
         )
+        site = int(sim.model.site(self.preset.site).id) if keep_trajectory else -1
         k = 0
         limit = (cap + 2) * (strat.flight + 0.5) + 2.0
         t = 0.0
@@ -375,10 +393,15 @@ class BouncingEpisode:
                 traj["q"].append(q)
                 traj["ball"].append(bp)
                 traj["ball_est"].append(kf.state(t)[0] if kf.ready else np.full(3, np.nan))
+                traj["racket"].append(sim.data.site_xpos[site].copy())
+                traj["t_hit"].append(np.nan if plan is None else plan.t_hit)
+            if on_tick is not None:
+                on_tick(k * dt, hits)
             vz = float(bv[2])
             if prev_vz < 0 <= vz and bp[2] < strat.plane + 0.1 and t - last_hit_t > 0.1:
                 hits += 1
                 last_hit_t = t
+                hit_times.append(t)
                 if hits >= cap:
                     reason = "cap"
                     break
@@ -419,6 +442,7 @@ class BouncingEpisode:
             level=lvl.name,
             task_sq=sq_task.tolist(),
             desired_sq=sq_desired.tolist(),
+            hit_times=hit_times,
         )
         if traj is not None:
             result.trajectory = {key: np.asarray(val) for key, val in traj.items()}
