@@ -222,9 +222,12 @@ class Preset:
 
     @cached_property
     def scene_text(self) -> str:
-        """The scene MJCF text (the embedded copy, else the file)."""
+        """The scene MJCF text (the embedded copy, else the file; the robot's own text when
+        the preset names no scene)."""
         if self.embedded_scene is not None:
             return self.embedded_scene
+        if self.scene_path == self.mjcf_path:
+            return self.mjcf_text
         return self.scene_path.read_text(encoding="utf-8")
 
     def robot(self) -> Robot:
@@ -539,8 +542,12 @@ def _parse(
 ) -> Preset:
     w = str(path)
     robot = _get(doc, "robot", w, dict)
-    mjcf_path = path.parent / _get(robot, "mjcf", f"{w} [robot]", str)
-    scene_path = path.parent / _get(robot, "scene", f"{w} [robot]", str)
+    mjcf_name = _get(robot, "mjcf", f"{w} [robot]", str)
+    mjcf_path = path.parent / mjcf_name
+    # the scene is optional: without one, MuJoCo simulates the robot file itself
+    scene_path = path.parent / (
+        _get(robot, "scene", f"{w} [robot]", str) if "scene" in robot else mjcf_name
+    )
     for p, key, given in ((mjcf_path, "mjcf", mjcf_text), (scene_path, "scene", scene_text)):
         if given is None and not p.is_file():
             raise PresetError(f"{w} [robot].{key}: file {p} does not exist")
