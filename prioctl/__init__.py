@@ -34,6 +34,7 @@ _LAZY = {
     "SearchResult": ("prioctl.ordering", "SearchResult"),
     "FitSettings": ("prioctl.laws.settings", "FitSettings"),
     "render": ("prioctl.render", "module"),  # the module, callable: prioctl.render(...)
+    "track": ("prioctl.tracking", "track"),
 }
 
 
@@ -78,5 +79,6 @@ __all__ = [
     "record",
     "render",
     "search",
+    "track",
     "validate_file",
 ]

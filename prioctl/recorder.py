@@ -39,9 +39,14 @@ from prioctl.io.demos import (
 from prioctl.preset import Preset, load_preset
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
     from prioctl.dmp import DMPRunner
+    from prioctl.preset import VariantRanges
     from prioctl.robot import Robot
     from prioctl.sim import Simulation
+
+    FloatArray = NDArray[np.float64]
 
 TEACHER_RCOND = 1e-6
 _FAR_AWAY = np.array([5.0, 5.0, -0.5])  # [m] where the ball waits while recording
@@ -205,6 +210,26 @@ def _with_rate(preset: Preset, rate: float) -> Preset:
     return dataclasses.replace(preset, control_rate=rate)
 
 
+def draw_variant(
+    ranges: VariantRanges, home: FloatArray, rng: np.random.Generator
+) -> tuple[float, FloatArray, FloatArray]:
+    """One variant of a primitive, drawn uniformly from its preset ranges.
+
+    Args:
+        ranges: the primitive's ``record`` ranges.
+        home: the primitive's task position at q₀, shape (m,).
+        rng: the variant's generator (three draws, in this order: duration, goal offset,
+            goal velocity).
+
+    Returns:
+        the duration T [s], the goal g = home + offset (m,) and the goal velocity ġ (m,).
+    """
+    duration = float(rng.uniform(*ranges.duration))
+    goal = home + rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
+    gd = rng.uniform(ranges.goal_velocity[:, 0], ranges.goal_velocity[:, 1])
+    return duration, goal, gd
+
+
 def record_primitive(
     sim: Simulation,
     robot: Robot,
@@ -262,9 +287,7 @@ def record_primitive(
         st = stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
         v_seed = np.array([seed, index, 1, v_index], dtype=np.int64)
         v_rng = np.random.default_rng(v_seed.tolist())
-        duration = float(v_rng.uniform(*ranges.duration))
-        goal = home[sl_a] + v_rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
-        gd = v_rng.uniform(ranges.goal_velocity[:, 0], ranges.goal_velocity[:, 1])
+        duration, goal, gd = draw_variant(ranges, home[sl_a], v_rng)
         runners = []
         for p, sl in zip(prims, stack.slices, strict=True):
             x0, xd0 = st.x[sl], st.xd[sl]
