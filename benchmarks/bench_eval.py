@@ -29,7 +29,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import mujoco
 import numpy as np
 
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.laws.fit import fit_law
 from prioctl.preset import load_preset
 from prioctl.recorder import record

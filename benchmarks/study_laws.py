@@ -184,7 +184,7 @@ class Study:
 
     def hits(self, controller: str, level: str) -> dict[str, Any]:
         """Evaluate a law file (or 'oracle') at a level: cached by file content and level."""
-        from prioctl.evaluate import evaluate
+        from prioctl.evaluation import evaluate
 
         a = self.args
         stamp = controller if controller == "oracle" else commands_stamp(controller)

@@ -87,8 +87,8 @@ def eval_cmd(
     episode k of a level is the same for every law, so rows of a table compare alike.
     The mean is printed with a 95 % bootstrap interval over episodes.
     """
-    from prioctl.evaluate import evaluate
-    from prioctl.evaluate import save_trajectories as save
+    from prioctl.evaluation import evaluate
+    from prioctl.evaluation import save_trajectories as save
 
     if list_levels:
         for line in _levels(law, preset_name):
@@ -149,7 +149,7 @@ def eval_cmd(
 
 def _levels(law: Path | None, preset_name: str | None) -> list[str]:
     """Lines listing the levels of the preset a law (or --preset, or bouncing) evaluates on."""
-    from prioctl.evaluate import preset_for
+    from prioctl.evaluation import preset_for
 
     pre = preset_for(law, preset_name)
     ev = pre.evaluation
@@ -187,7 +187,7 @@ def _plot_first(
     """Draw episode 0 of the evaluation: its kept trajectory, or the episode played again
     (the same episode: same task, same machinery, bit-identical)."""
     from prioctl.plots import plot_episode
-    from prioctl.render import play_episode
+    from prioctl.rendering import play_episode
 
     first = res.episodes[0]
     if first.trajectory is None:

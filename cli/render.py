@@ -78,7 +78,7 @@ def render_cmd(
     MUJOCO_GL=osmesa is used (Debian: apt-get install libosmesa6).  Needs the render
     extra: pip install -e ".[render]".
     """
-    import prioctl.render as r
+    import prioctl.rendering as r
 
     if (law is None) == (not oracle):
         raise click.UsageError("give a LAW file or --oracle (not both)")

@@ -29,11 +29,11 @@ _LAZY = {
     "fit_law": ("prioctl.laws.fit", "fit_law"),
     "load_law": ("prioctl.io.laws", "load_law"),
     "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
-    "evaluate": ("prioctl.evaluate", "evaluate"),
+    "evaluate": ("prioctl.evaluation", "evaluate"),
     "search": ("prioctl.ordering", "search"),
     "SearchResult": ("prioctl.ordering", "SearchResult"),
     "FitSettings": ("prioctl.laws.settings", "FitSettings"),
-    "render": ("prioctl.render", "module"),  # the module, callable: prioctl.render(...)
+    "render": ("prioctl.rendering", "render"),
     "track": ("prioctl.tracking", "track"),
 }
 

@@ -43,7 +43,7 @@ import numpy as np
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
 
 if TYPE_CHECKING:
-    from prioctl.evaluate import Evaluation, Executor
+    from prioctl.evaluation import Evaluation, Executor
     from prioctl.io.demos import Demos
     from prioctl.laws.law import PrioritizedLaw
     from prioctl.laws.settings import FitSettings
@@ -103,7 +103,7 @@ class OrderScore:
 
     @property
     def ci95(self) -> tuple[float, float]:
-        from prioctl.evaluate import bootstrap_interval
+        from prioctl.evaluation import bootstrap_interval
 
         return bootstrap_interval(self.hits or [])
 
@@ -409,10 +409,10 @@ def search(
         jobs: worker processes of the evaluation (one pool for the whole search).
         top: ``screened``: how many of the best-ranked orders to evaluate (default 3).
         force: allow ``exhaustive`` above :data:`EXHAUSTIVE_LIMIT` primitives.
-        executor: a custom :class:`~prioctl.evaluate.Executor` (``jobs`` is then ignored).
+        executor: a custom :class:`~prioctl.evaluation.Executor` (``jobs`` is then ignored).
         progress: a progress bar over the orders (default: when stderr is a terminal).
     """
-    from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.laws.fit import _check_order, _load
     from prioctl.laws.settings import FitSettings
 

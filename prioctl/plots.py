@@ -207,7 +207,7 @@ def plot_episode(
     Args:
         result: an episode played with its trajectory kept
             (``evaluate(..., keep_trajectories=True)`` or
-            :func:`prioctl.render.play_episode`).
+            :func:`prioctl.rendering.play_episode`).
         path: the PNG file to write.
         title: the figure's title (default: hits and end reason).
 
@@ -227,7 +227,7 @@ def plot_episode(
     if traj is None or not {"t", "ball", "racket", "t_hit"} <= set(traj):
         raise PrioctlError(
             "plot_episode needs the episode's trajectory with ball, racket and t_hit: play it "
-            "with evaluate(..., keep_trajectories=True) or prioctl.render.play_episode"
+            "with evaluate(..., keep_trajectories=True) or prioctl.rendering.play_episode"
         )
     plt = _plt()
     t = np.asarray(traj["t"])  # (K,) [s]

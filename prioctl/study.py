@@ -196,7 +196,7 @@ class Cell:
 
     @property
     def ci95(self) -> tuple[float, float]:
-        from prioctl.evaluate import bootstrap_interval
+        from prioctl.evaluation import bootstrap_interval
 
         return bootstrap_interval(self.hits)
 
@@ -458,7 +458,7 @@ def _run(
     stamp: Callable[[str], None],
     t0: float,
 ) -> dict[str, Any]:
-    from prioctl.evaluate import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.io.demos import load_demos
     from prioctl.ordering import _Fitter
     from prioctl.recorder import record

@@ -1,6 +1,6 @@
 """``track``: how well a law (or the analytic teacher) tracks a preset's DMPs, in MuJoCo.
 
-Ball bouncing (:mod:`prioctl.evaluate`) scores a law by hits; a robot and task spaces of
+Ball bouncing (:mod:`prioctl.evaluation`) scores a law by hits; a robot and task spaces of
 one's own (a preset without a ball) are scored here by tracking error instead.  Each
 episode starts at rest at q₀ and plays a sequence of segments: every primitive draws a
 variant from its preset ``record`` ranges, as the recorder does (a goal around its task
@@ -75,8 +75,8 @@ class TaskTracking:
 
     def interval(self, kind: str = "position", confidence: float = 0.95) -> tuple[float, float]:
         """Percentile-bootstrap interval of the mean over episodes (deterministic, as
-        :meth:`prioctl.evaluate.Evaluation.interval`)."""
-        from prioctl.evaluate import bootstrap_interval
+        :meth:`prioctl.evaluation.Evaluation.interval`)."""
+        from prioctl.evaluation import bootstrap_interval
 
         return bootstrap_interval(self._values(kind), confidence)
 
@@ -204,7 +204,7 @@ def track(
         raise InvalidParameterError(
             "order", "track", "given only with oracle=True (a law runs in its order)", order
         )
-    from prioctl.evaluate import _preset_of
+    from prioctl.evaluation import _preset_of
     from prioctl.io.laws import load_law
     from prioctl.laws.law import PrioritizedLaw
     from prioctl.robot import mjcf_sha256

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.laws.fit import fit_law
 from prioctl.recorder import record
 

@@ -13,12 +13,12 @@ import pytest
 from click.testing import CliRunner
 
 from prioctl.errors import PrioctlError
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.laws.fit import fit_law
 from prioctl.plots import plot_episode
 from prioctl.preset import Preset
 from prioctl.recorder import record
-from prioctl.render import play_episode
+from prioctl.rendering import play_episode
 from prioctl.sim.bouncing import BouncingEpisode, OracleController
 from prioctl_cli.main import cli
 

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from prioctl.errors import PrioctlError
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.kalman import BallKalmanFilter
 from prioctl.preset import Preset
 from prioctl.sim.bouncing import BouncingEpisode, NullspaceController, OracleController

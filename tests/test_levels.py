@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from prioctl.errors import PresetError, PrioctlError, UnknownNameError
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.preset import DisturbanceLevel, Preset, load_preset_text
 from prioctl.sim.bouncing import BouncingEpisode, NullspaceController, OracleController
 from prioctl.strategy import reflect

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from prioctl.evaluate import evaluate
+from prioctl.evaluation import evaluate
 from prioctl.laws.fit import fit_law
 from prioctl.recorder import record
 from prioctl_cli.main import cli
@@ -38,7 +38,7 @@ def law_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _render(**kwargs: Any) -> Any:
     """prioctl.render(...), or skip the test when this machine has no GL backend."""
     import prioctl
-    from prioctl.render import RenderBackendError
+    from prioctl.rendering import RenderBackendError
 
     try:
         return prioctl.render(**kwargs)
@@ -168,7 +168,7 @@ def test_a_failed_render_leaves_the_existing_file_as_it_was(
 ) -> None:
     """Refused input, and a failure after frames were written: the old file stays, whole,
     and no temporary file is left beside it."""
-    import prioctl.render as render_mod
+    import prioctl.rendering as render_mod
 
     out = tmp_path / "bounce.gif"
     out.write_bytes(b"the previous picture")
@@ -230,7 +230,7 @@ def test_no_gl_backend_is_one_line_naming_the_variable_and_the_package(tmp_path:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the default is for Linux")
 def test_osmesa_is_the_default_without_a_display_and_a_choice_is_kept() -> None:
-    code = "import os, prioctl.render; print(os.environ.get('MUJOCO_GL', 'unset'))"
+    code = "import os, prioctl.rendering; print(os.environ.get('MUJOCO_GL', 'unset'))"
     run = [sys.executable, "-c", code]
 
     def gl(env: dict[str, str]) -> str:
@@ -241,11 +241,17 @@ def test_osmesa_is_the_default_without_a_display_and_a_choice_is_kept() -> None:
     assert gl(_headless_env(DISPLAY=":0")).strip() == "unset"
 
 
-def test_prioctl_render_is_callable_whichever_way_it_was_imported() -> None:
+@pytest.mark.parametrize(
+    "first", ["import prioctl", "import prioctl.rendering, prioctl.evaluation"]
+)
+def test_prioctl_render_and_evaluate_are_the_functions_whatever_was_imported(first: str) -> None:
+    """Importing a submodule binds it on the package; the functions' modules are named
+    apart (rendering, evaluation) so that prioctl.render and prioctl.evaluate stay functions."""
     code = (
-        "import prioctl.render as a, prioctl; from prioctl import render as b; "
-        "from prioctl.render import render as f; "
-        "print(a is b is prioctl.render, callable(prioctl.render), f is a.render)"
+        f"{first}; import prioctl, inspect; "
+        "from prioctl.rendering import render; from prioctl.evaluation import evaluate; "
+        "print(prioctl.render is render, prioctl.evaluate is evaluate, "
+        "inspect.isfunction(prioctl.render), inspect.isfunction(prioctl.evaluate))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["True", "True", "True"]
+    assert out.stdout.split() == ["True", "True", "True", "True"]

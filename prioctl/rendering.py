@@ -1,8 +1,8 @@
 """``render``: film one evaluation episode with MuJoCo's offscreen renderer (GIF or mp4).
 
 The episode is the one ``prioctl eval`` plays for the same law, preset, level, seed and
-episode index: the same :class:`~prioctl.evaluate.EpisodeTask`, set up by the same
-function (:func:`~prioctl.evaluate.run_episode_task`'s machinery), run by
+episode index: the same :class:`~prioctl.evaluation.EpisodeTask`, set up by the same
+function (:func:`~prioctl.evaluation.run_episode_task`'s machinery), run by
 :meth:`~prioctl.sim.bouncing.BouncingEpisode.run` with a frame hook that only reads the
 simulation.  The whole episode is played (as ``eval`` plays it), so its result is
 ``eval``'s bit for bit; the first ``seconds`` of it are filmed.
@@ -14,9 +14,8 @@ with imageio: GIF through Pillow, mp4 (H.264) through imageio-ffmpeg, the ``[ren
 extra.  The file appears under its final name complete, or not at all
 (:func:`prioctl.io.atomic.atomic_path`).
 
-``prioctl.render`` is this module (Python binds a package's submodules as its attributes,
-so the name could not stay a function); the module is callable: ``prioctl.render(...)``
-calls :func:`render`.
+``prioctl.render`` is :func:`render` (the module is named ``rendering`` so that importing
+it does not shadow the function on the package).
 """
 
 from __future__ import annotations
@@ -25,7 +24,6 @@ import contextlib
 import os
 import sys
 import time
-import types
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -244,10 +242,10 @@ def episode_task(
     allow_robot_mismatch: bool = False,
     keep_trajectory: bool = False,
 ) -> Any:
-    """The :class:`~prioctl.evaluate.EpisodeTask` that :func:`prioctl.evaluate` builds for
+    """The :class:`~prioctl.evaluation.EpisodeTask` that :func:`prioctl.evaluate` builds for
     episode ``episode`` of the same arguments (the preset: the one given, else the law's
     embedded one, else ``bouncing``)."""
-    from prioctl.evaluate import NULLSPACE, ORACLE, EpisodeTask, _preset_of
+    from prioctl.evaluation import NULLSPACE, ORACLE, EpisodeTask, _preset_of
     from prioctl.io.laws import load_law
     from prioctl.robot import mjcf_sha256
 
@@ -343,8 +341,8 @@ def _play(
     on_start: Callable[[Any], object] | None,
     on_tick: Callable[[Any, float, int], object] | None,
 ) -> EpisodeResult:
-    """Run a task as :func:`prioctl.evaluate.run_episode_task` does, with the hooks."""
-    from prioctl.evaluate import _CACHE, _episode_setup
+    """Run a task as :func:`prioctl.evaluation.run_episode_task` does, with the hooks."""
+    from prioctl.evaluation import _CACHE, _episode_setup
 
     _CACHE.clear()
     try:
@@ -577,7 +575,7 @@ def render(
 
 def _label(task: Any) -> str:
     """What is filmed, for the frame's corner: the law's order (or oracle), the level."""
-    from prioctl.evaluate import NULLSPACE, ORACLE
+    from prioctl.evaluation import NULLSPACE, ORACLE
 
     if task.controller in (ORACLE, NULLSPACE):
         who = task.controller
@@ -634,14 +632,3 @@ class _Film:
             started = time.perf_counter()
             self.writer.close()  # a GIF is encoded here, all frames at once
             self.busy += time.perf_counter() - started
-
-
-class _CallableModule(types.ModuleType):
-    """``prioctl.render`` is this module once it has been imported; calling it renders."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> RenderResult:
-        return render(*args, **kwargs)
-
-
-module = sys.modules[__name__]
-module.__class__ = _CallableModule  # ``prioctl.render`` (this module) renders when called
