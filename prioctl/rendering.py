@@ -520,11 +520,15 @@ def render(
         output: the file to write, ``.gif`` or ``.mp4`` (replaced when it exists, only
             once the new one is complete).
         oracle: film the analytic teacher instead of a law.
-        preset, level, seed, cap, allow_robot_mismatch: as :func:`prioctl.evaluate`.
+        preset: the task (default: the law's embedded preset), as in ``prioctl.evaluate``.
+        level: the level of difficulty (default: the preset's), as in ``prioctl.evaluate``.
+        seed: seed of the episodes, as in ``prioctl.evaluate``.
         episode: the episode index k.
         seconds: simulated time to film [s], > 0.
         size: frame size ``"WxH"`` or (width, height) [px].
         fps: frames per second (1–100).
+        cap: hits per episode at most (default: the preset's), as in ``prioctl.evaluate``.
+        allow_robot_mismatch: render a law fitted on another robot anyway.
         progress: a progress bar over frames on stderr (default: when it is a terminal).
 
     Returns:
