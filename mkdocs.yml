@@ -40,6 +40,7 @@ markdown_extensions:
 exclude_docs: |
   examples/*.py
   hooks.py
+  make_gif.sh
 nav:
   - Home: index.md
   - Quickstart: quickstart.md

@@ -5,11 +5,13 @@ For every seed (recording, fits and episodes): exhaustive search is the ground t
 (every order, the same episodes); then greedy and screened run as separate searches on
 the same demonstrations and the same episodes.  Printed per seed and summarized: whether
 each strategy's pick is exhaustive's best order or statistically tied with it (their 95 %
-intervals overlap; the share of all orders tied with the best is printed beside it, the
-base rate of a random pick), the pick's rank in exhaustive's ranking, its exhaustive
+intervals overlap; the share of the other orders tied with the best is printed beside it,
+the base rate of a random pick), the pick's rank in exhaustive's ranking, its exhaustive
 score as a fraction of the best's, and its level fits, episodes and wall time as
-fractions of exhaustive's.  Greedy's budget at n = 5 is 31 of the 120 orders, so it cannot
-meet the episode goal; screened (top 3) spends 3.
+fractions of exhaustive's.  Greedy evaluates at most 31 of the 120 orders at n = 5 (its
+budget); building the order costs 11 of them and the first hill-climbing sweep one or
+more, so greedy spends about 10 % of exhaustive's episodes; screened (top 3) spends 3
+orders' worth.
 
 Goal: greedy or screened finds the best order (or a statistical tie) in at least 90 % of
 the seeds with at most 10 % of exhaustive's episodes.
@@ -37,7 +39,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--cap", type=int, default=30)
-    ap.add_argument("--level", default="rough")
+    ap.add_argument("--level", default="harsh")
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--top", type=int, default=3)
@@ -68,7 +70,8 @@ def main() -> None:
             score = {o.order: o for o in ex.orders}
             best = ex.best
             ranking = [o.order for o in ex.evaluated]
-            tied_share = sum(ex.tied_with_best(o) for o in ex.evaluated) / len(ranking)
+            others = [o for o in ex.evaluated if o is not best]
+            tied_share = sum(ex.tied_with_best(o) for o in others) / max(len(others), 1)
             lo, hi = best.ci95
             print(
                 f"seed {seed}: exhaustive best {order_text(best.order)} {best.mean:.1f} "
@@ -103,8 +106,8 @@ def main() -> None:
                     f"seed {seed}: {strategy:<8} picks {s['pick']} (exhaustive score "
                     f"{truth.mean:.1f}, {s['score_fraction']:.2f} of the best; "
                     f"{'the best' if found else ('tied' if tie else 'not tied')}, rank "
-                    f"{s['rank']} of {len(ranking)}; {tied_share:.0%} of all orders are tied "
-                    "with the best); "
+                    f"{s['rank']} of {len(ranking)}; {tied_share:.0%} of the other orders are "
+                    "tied with the best); "
                     f"fits {s['level_fits_fraction']:.2f}, episodes "
                     f"{s['episodes_fraction']:.3f}, wall {s['wall_fraction']:.2f} of exhaustive",
                     file=sys.stderr,
