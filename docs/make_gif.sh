@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate docs/assets/bounce.gif and docs/assets/episode.png (see docs/render.md):
 # record the default demonstrations, fit hit ⪰ move ⪰ orient with the defaults, then film
-# and plot the same episode of that law at level rough.  About a minute on 2 cores.
+# and plot the same episode of that law at level rough.  About 40 s on 2 cores.
 #   bash docs/make_gif.sh            # uses .venv/bin/prioctl
 #   PRIOCTL=prioctl bash docs/make_gif.sh
 set -euo pipefail

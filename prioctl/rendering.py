@@ -47,6 +47,8 @@ DEFAULT_SIZE = (480, 360)  # [px] width, height
 DEFAULT_FPS = 25  # [frames/s] GIF delays are whole hundredths of a second: 25 fps is exact
 DEFAULT_SECONDS = 5.0  # [s] of the episode filmed
 _SHADOW_SIZE = 1024  # [texels] of the shadow map, at most
+MAX_SECONDS = 3600.0
+"""The longest film [s] (an episode longer than an hour of simulated time is not a picture)."""
 _GIF_MEMORY = 512 * 2**20  # [bytes] of RGB frames a GIF may hold until it is written
 _INSTALL = 'pip install -e ".[render]"'
 
@@ -194,8 +196,10 @@ def check_request(
         )
     if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not seconds > 0:
         raise InvalidParameterError("seconds", "render", "a number > 0", seconds)
-    if not np.isfinite(seconds):
-        raise InvalidParameterError("seconds", "render", "a finite number > 0", seconds)
+    if not np.isfinite(seconds) or seconds > MAX_SECONDS:
+        raise InvalidParameterError(
+            "seconds", "render", f"a number > 0 and at most {MAX_SECONDS:g} (an hour)", seconds
+        )
     if isinstance(fps, bool) or not isinstance(fps, int | np.integer) or not 1 <= fps <= 100:
         raise InvalidParameterError("fps", "render", "an integer from 1 to 100", fps)
     frame_bytes = 3 * wh[0] * wh[1]

@@ -58,6 +58,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "demos/1": demos,
         "law/2": lin.save(tmp / "linear.h5"),
         "law/2 kernel": ker.save(tmp / "kernel.h5"),
+        "law/1": ROOT / "tests" / "data" / "law1_linear.h5",  # written by prioctl 0.1
     }
 
 
@@ -73,9 +74,12 @@ def test_every_format_has_its_generated_table_on_the_page() -> None:
             assert f"@{name}`" in table or f"/{name}`" in table, (fmt, name)
 
 
-@pytest.mark.parametrize("kind", ["demos/1", "law/2", "law/2 kernel"])
+@pytest.mark.parametrize("kind", ["demos/1", "law/2", "law/2 kernel", "law/1"])
 def test_generated_tables_agree_with_real_files(files: dict[str, Path], kind: str) -> None:
+    from prioctl.io.layout import validate_file
+
     fmt = kind.split()[0]
+    assert validate_file(files[kind]) == []  # the validator's layout holds for the file ...
     real = _members(files[kind])
     rows = list(layout_rows(fmt))
     patterns = [(r, path_pattern(r["path"])) for r in rows]
@@ -89,12 +93,19 @@ def test_generated_tables_agree_with_real_files(files: dict[str, Path], kind: st
 
     undocumented = sorted(m for m in real if not documented(m))
     assert undocumented == []
-    # ... and every required row (below required groups only) is in the real file
-    optional_groups = [r["path"] for r in rows if r["kind"] == "group" and r["required"] == "no"]
+    # ... and every required row is in the real file, also below an optional group
+    # whenever the file has that group
+    optional_groups = [
+        (r["path"], p) for r, p in patterns if r["kind"] == "group" and r["required"] == "no"
+    ]
     for r, p in patterns:
-        below_optional = any(r["path"].startswith(g + "/") or r["path"].startswith(g + "@")
-                             for g in optional_groups)  # fmt: skip
-        if r["required"] == "yes" and not below_optional:
+        if r["required"] != "yes":
+            continue
+        above = [
+            gp for g, gp in optional_groups
+            if r["path"].startswith(g + "/") or r["path"].startswith(g + "@")
+        ]  # fmt: skip
+        if all(any(gp.match(m) for m in real) for gp in above):
             assert any(p.match(m) for m in real), r["path"]
 
 
@@ -120,18 +131,23 @@ def _example(name: str) -> ModuleType:
 EXAMPLES = sorted(p.stem for p in (DOCS / "examples").glob("*.py"))
 
 
+def _nav_pages() -> set[str]:
+    """The Markdown files the nav of mkdocs.yml names (``- Title: page.md`` or ``- page.md``)."""
+    text = (ROOT / "mkdocs.yml").read_text()
+    nav = text[text.index("\nnav:") :]
+    return set(re.findall(r"^\s*-\s+(?:[^:\n]+:\s+)?([\w/.-]+\.md)\s*$", nav, re.MULTILINE))
+
+
 def test_every_example_has_a_page_in_the_nav() -> None:
-    nav = (ROOT / "mkdocs.yml").read_text()
+    nav = _nav_pages()
     for name in EXAMPLES:
         assert (DOCS / "examples" / f"{name}.md").exists(), name
         assert f"examples/{name}.md" in nav, name
 
 
-def test_every_page_is_in_the_nav() -> None:
-    nav = (ROOT / "mkdocs.yml").read_text()
-    for page in DOCS.rglob("*.md"):
-        rel = page.relative_to(DOCS).as_posix()
-        assert rel in nav, rel
+def test_every_page_is_in_the_nav_and_every_nav_entry_exists() -> None:
+    pages = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
+    assert pages == _nav_pages()
 
 
 @pytest.mark.slow

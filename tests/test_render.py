@@ -35,6 +35,14 @@ def law_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return Path(law.save(folder / "law.h5"))
 
 
+def _no_backend(reason: str) -> None:
+    """Skip: this machine has no GL backend; unless CI installed one
+    (``PRIOCTL_REQUIRE_GL=1``, set by ``.ci/run``), where rendering must work."""
+    if os.environ.get("PRIOCTL_REQUIRE_GL") == "1":
+        pytest.fail(f"PRIOCTL_REQUIRE_GL=1 but rendering failed: {reason}")
+    pytest.skip(f"no OpenGL backend for offscreen rendering here: {reason}")
+
+
 def _render(**kwargs: Any) -> Any:
     """prioctl.render(...), or skip the test when this machine has no GL backend."""
     import prioctl
@@ -43,7 +51,7 @@ def _render(**kwargs: Any) -> Any:
     try:
         return prioctl.render(**kwargs)
     except RenderBackendError as exc:
-        pytest.skip(f"no OpenGL backend for offscreen rendering here: {exc}")
+        _no_backend(str(exc))
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +126,7 @@ def test_the_cli_renders_and_reports_in_one_line(law_file: Path, tmp_path: Path)
         ],
     )  # fmt: skip
     if r.exit_code == 1 and "No OpenGL backend" in r.output:
-        pytest.skip(f"no OpenGL backend for offscreen rendering here: {r.output.strip()}")
+        _no_backend(r.output.strip())
     assert r.exit_code == 0, r.output
     assert len(r.output.strip().splitlines()) == 1 and "5 frames 96x64" in r.output
     assert out.stat().st_size > 0
@@ -133,6 +141,8 @@ BAD = {
     "zero seconds": (["--seconds", "0"], "seconds"),
     "negative seconds": (["--seconds", "-1"], "seconds"),
     "nan seconds": (["--seconds", "nan"], "seconds"),
+    "huge seconds (gif)": (["--seconds", "1e308"], "at most 3600"),
+    "huge seconds (mp4)": (["--seconds", "1e308", "-o", "OUT.mp4"], "at most 3600"),
     "zero fps": (["--fps", "0"], "fps"),
     "a GIF too long to hold": (["--seconds", "3000"], ".mp4 streams"),
     "png suffix": (["-o", "OUT.png"], ".gif or .mp4"),

@@ -16,8 +16,10 @@ What the page claims, asserted at the end:
 - the loop ran with numpy and h5py only: neither MuJoCo, Pinocchio, SciPy nor
   scikit-learn was imported by ``prioctl.load_law`` and ``control_vector``;
 - the commands equal the law's batch evaluation of the same samples (1e-12 relative);
-- the median ``control_vector`` call takes less than 5 % of the 2 ms control period
-  (the 99th percentile is printed; a shared machine's scheduler decides it).
+- the median ``control_vector`` call in the paced loop takes less than 5 % of the 2 ms
+  control period (the 99th percentile is printed; a shared machine's scheduler decides
+  it).  Back-to-back calls, printed first, are faster: between ticks the loop sleeps, and
+  the law's matrix leaves the CPU caches.
 """
 
 from __future__ import annotations
@@ -48,6 +50,13 @@ def run_loop(law_path: Path, demos_path: Path, ticks: int, pace: bool) -> dict[s
         Q, QD = g["q"][:n], g["qd"][:n]
         XDD = np.concatenate([g["tasks"][p]["xdd"][:n] for p in names], axis=1)
 
+    # back to back first: the law's own cost with warm caches
+    warm = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        law.control_vector(Q[k], QD[k], XDD[k])
+        warm[k] = time.perf_counter() - t0
+
     period = 1.0 / RATE
     U = np.empty_like(Q)
     latency = np.empty(n)
@@ -74,6 +83,7 @@ def run_loop(law_path: Path, demos_path: Path, ticks: int, pace: bool) -> dict[s
     us = latency * 1e6
     return {
         "ticks": float(n),
+        "warm_median_us": float(np.median(warm) * 1e6),
         "median_us": float(np.median(us)),
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(np.max(us)),
@@ -125,16 +135,19 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         here = str(Path(__file__).resolve().parent)
         args = [str(a.law), str(a.demos), str(ticks), "0" if a.no_pace else "1"]
         out = subprocess.run(
-            [sys.executable, "-c", code, here, *args], capture_output=True, text=True, check=True
+            [sys.executable, "-c", code, here, *args], capture_output=True, text=True
         )
+        if out.returncode != 0:
+            sys.exit(f"the controller process failed:\n{out.stderr}")
     import json
 
     r = json.loads(out.stdout)
     period_us = 1e6 / RATE
     print(f"law {a.law.name}: {int(r['ticks'])} ticks at {RATE:g} Hz")
+    print(f"control_vector back to back: median {r['warm_median_us']:.1f} µs")
     print(
-        f"control_vector: median {r['median_us']:.1f} µs, p99 {r['p99_us']:.1f} µs, "
-        f"max {r['max_us']:.1f} µs (the period is {period_us:.0f} µs); "
+        f"control_vector in the paced loop: median {r['median_us']:.1f} µs, p99 "
+        f"{r['p99_us']:.1f} µs, max {r['max_us']:.1f} µs (the period is {period_us:.0f} µs); "
         f"{int(r['late_ticks'])} ticks late"
     )
     print(f"modules a robot controller would not want: {r['heavy']}")

@@ -4,7 +4,7 @@ Fits hit ⪰ move ⪰ orient twice on one recording, with the linear model (Δu 
 paper's reward-weighted regression) and with the kernel model (its Woodbury dual with the
 ``linear+rbf`` kernel, each level trained on a seeded subsample of ``max_support`` samples),
 both with λ chosen by the same held-out rule.  Then it prints, for each: the fit time, λ, the
-held-out task-space error (offline, a diagnostic), the median time of one ``control()``
+held-out task-space error (offline, a diagnostic), the median time of one ``control_vector()``
 call, and the hits with a 95 % interval on the same seeded episodes at one level (closed
 loop: the result).
 
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 }
     r_lo, r_hi = ref.interval()
     print(f"{order} on one recording ({seconds:g} s per primitive), level {level}, cap {cap}:")
-    print("| law | fit [s] | λ | held-out task error | control() [µs] | hits | 95 % interval |")
+    print("| law | fit [s] | λ | held-out task error | control_vector() [µs] | hits | 95 % interval |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name, r in rows.items():
         print(

@@ -267,7 +267,10 @@ class Simulation:
     def ball_state(self) -> tuple[FloatArray, FloatArray]:
         """True ball position (3,) [m] and velocity (3,) [m/s]."""
         if self._ball_q < 0:
-            raise ModelError(f"{self.preset.scene_path}: the scene has no free ball body")
+            raise ModelError(
+                f"{self.preset.scene_path}: the scene has no free ball body (ball bouncing "
+                "needs one; for a robot without a ball, score laws with prioctl.track)"
+            )
         pos: FloatArray = self.data.qpos[self._ball_q : self._ball_q + 3].copy()
         vel: FloatArray = self.data.qvel[self._ball_v : self._ball_v + 3].copy()
         return pos, vel
