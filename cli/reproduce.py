@@ -14,7 +14,7 @@ from .fit import order_fit_options, settings_from
 @click.option(
     "--quick",
     is_flag=True,
-    help="A smoke run (about a minute): 3 s recordings, 3 episodes, cap 5, two λ points. "
+    help="A smoke run (about 30 s): 3 s recordings, 3 episodes, cap 5, two λ points. "
     "Its numbers are not a result.",
 )
 @click.option(
@@ -34,7 +34,7 @@ from .fit import order_fit_options, settings_from
     type=click.IntRange(min=1),
     default=None,
     help="Episodes per row at the comparison, mismatch and next harder levels "
-    "[default: 20; --quick 3]; the λ sweep and the other levels use 4 per point "
+    "[default: 20; --quick 3]; the λ sweep and the other levels use 3 per point "
     "(levels.csv says how many).",
 )
 @click.option(

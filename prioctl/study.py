@@ -111,8 +111,8 @@ class StudyConfig:
     episodes: int = 20
     cap: int = 30
     sweep_lams: tuple[float, ...] = (1e-2, 1.0, 1e2, 1e4)
-    sweep_episodes: int = 4
-    level_episodes: int = 4
+    sweep_episodes: int = 3
+    level_episodes: int = 3
     kernel: bool = True
     kernel_lam_grid: tuple[float, ...] = (1e-2, 1.0, 1e2)
     kernel_max_support: int = 1000
