@@ -85,9 +85,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 }
     r_lo, r_hi = ref.interval()
     print(f"{order} on one recording ({seconds:g} s per primitive), level {level}, cap {cap}:")
-    print(
-        "| law | fit [s] | λ | held-out task error | control() [µs] | hits | 95 % interval |"
-    )
+    print("| law | fit [s] | λ | held-out task error | control() [µs] | hits | 95 % interval |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name, r in rows.items():
         print(
