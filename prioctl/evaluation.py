@@ -21,7 +21,7 @@ from prioctl.errors import InvalidParameterError, PrioctlError
 
 if TYPE_CHECKING:
     from prioctl.laws.law import PrioritizedLaw
-    from prioctl.preset import Preset
+    from prioctl.preset import DisturbanceLevel, Preset
     from prioctl.sim.bouncing import EpisodeResult
 
 T = TypeVar("T")
@@ -308,6 +308,48 @@ def preset_for(
     return _preset_of(obj, str(law), preset)
 
 
+def episode_tasks(
+    name: str,
+    law: PrioritizedLaw | None,
+    episodes: Sequence[int],
+    *,
+    preset: str | os.PathLike[str] | Preset | None,
+    seed: int,
+    cap: int | None,
+    level: str | None,
+    allow_robot_mismatch: bool,
+    keep_trajectory: bool,
+) -> tuple[Preset, DisturbanceLevel, int, list[EpisodeTask]]:
+    """The preset, level, cap and the :class:`EpisodeTask` of each episode index that
+    :func:`evaluate` plays for the controller ``name`` (a law file, ``oracle`` or
+    ``nullspace``; ``law`` its loaded law, checked against the preset's robot)."""
+    from prioctl.robot import mjcf_sha256
+
+    pre = _preset_of(law, name, preset)
+    if law is not None:
+        law.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
+    cap_v = pre.evaluation.cap if cap is None else cap
+    # an unknown name fails here, listing the valid ones
+    lvl = pre.evaluation.level(level, where=f"the preset {pre.path} (--preset to use another)")
+    tasks = [
+        EpisodeTask(
+            controller=name,
+            preset=pre.text,
+            preset_source=str(pre.path),
+            mjcf=pre.mjcf_text,
+            scene=pre.scene_text,
+            seed=int(seed),
+            episode=int(k),
+            cap=cap_v,
+            allow_robot_mismatch=allow_robot_mismatch,
+            keep_trajectory=keep_trajectory,
+            level=lvl.name,
+        )
+        for k in episodes
+    ]
+    return pre, lvl, cap_v, tasks
+
+
 def evaluate(
     law: str | os.PathLike[str] | PrioritizedLaw | None = None,
     *,
@@ -356,7 +398,6 @@ def evaluate(
 
     from prioctl.io.laws import load_law
     from prioctl.laws.law import PrioritizedLaw
-    from prioctl.robot import mjcf_sha256
 
     tmpdir = None
     law_obj: PrioritizedLaw | None = None
@@ -372,28 +413,17 @@ def evaluate(
         name = str(law)
         law_obj = load_law(name)  # fails early, in one line, on a bad file
     try:
-        pre = _preset_of(law_obj, name, preset)
-        if law_obj is not None:
-            law_obj.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
-        cap_v = pre.evaluation.cap if cap is None else cap
-        # an unknown name fails here, listing the valid ones
-        lvl = pre.evaluation.level(level, where=f"the preset {pre.path} (--preset to use another)")
-        tasks = [
-            EpisodeTask(
-                controller=name,
-                preset=pre.text,
-                preset_source=str(pre.path),
-                mjcf=pre.mjcf_text,
-                scene=pre.scene_text,
-                seed=int(seed),
-                episode=k,
-                cap=cap_v,
-                allow_robot_mismatch=allow_robot_mismatch,
-                keep_trajectory=keep_trajectories,
-                level=lvl.name,
-            )
-            for k in range(episodes)
-        ]
+        pre, lvl, cap_v, tasks = episode_tasks(
+            name,
+            law_obj,
+            range(episodes),
+            preset=preset,
+            seed=int(seed),
+            cap=cap,
+            level=level,
+            allow_robot_mismatch=allow_robot_mismatch,
+            keep_trajectory=keep_trajectories,
+        )
         _CACHE.clear()  # forked workers and the serial executor start from a clean cache
         show = sys.stderr.isatty() if progress is None else progress
         bar = None

@@ -249,9 +249,8 @@ def episode_task(
     """The :class:`~prioctl.evaluation.EpisodeTask` that :func:`prioctl.evaluate` builds for
     episode ``episode`` of the same arguments (the preset: the one given, else the law's
     embedded one, else ``bouncing``)."""
-    from prioctl.evaluation import NULLSPACE, ORACLE, EpisodeTask, _preset_of
+    from prioctl.evaluation import NULLSPACE, ORACLE, episode_tasks
     from prioctl.io.laws import load_law
-    from prioctl.robot import mjcf_sha256
 
     if (law is None) == (not oracle):
         raise InvalidParameterError("law", "render", "a law, or oracle=True (not both)", law)
@@ -269,23 +268,18 @@ def episode_task(
     else:
         name = str(law)
         law_obj = load_law(name)  # fails early, in one line, on a bad file
-    pre = _preset_of(law_obj, name, preset)
-    if law_obj is not None:
-        law_obj.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
-    lvl = pre.evaluation.level(level, where=f"the preset {pre.path} (--preset to use another)")
-    return EpisodeTask(
-        controller=name,
-        preset=pre.text,
-        preset_source=str(pre.path),
-        mjcf=pre.mjcf_text,
-        scene=pre.scene_text,
+    _, _, _, tasks = episode_tasks(
+        name,
+        law_obj,
+        [episode],
+        preset=preset,
         seed=int(seed),
-        episode=int(episode),
-        cap=pre.evaluation.cap if cap is None else cap,
+        cap=cap,
+        level=level,
         allow_robot_mismatch=allow_robot_mismatch,
         keep_trajectory=keep_trajectory,
-        level=lvl.name,
     )
+    return tasks[0]
 
 
 def play_episode(
