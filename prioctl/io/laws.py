@@ -157,23 +157,26 @@ def _read_diagnostics(g: Any) -> Any:
 
 
 def load_law(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | bytes,
     *,
     robot_sha256: str | None = None,
     allow_robot_mismatch: bool = False,
     validate: bool = True,
     kernel_dtype: Any = np.float32,
+    source: str | None = None,
 ) -> PrioritizedLaw:
     """Load a law file.
 
     Args:
-        path: a ``law/2`` (or ``law/1``) file.
+        path: a ``law/2`` (or ``law/1``) file, or the bytes of one
+            (:func:`read_law_bytes`; what a worker on another machine receives).
         robot_sha256: when given, the law must have been fitted for this robot.
         allow_robot_mismatch: accept a law of another robot anyway.
         validate: check the file against its layout first.
         kernel_dtype: precision of the RBF part of ``control()`` (float32 by default:
             half the memory read per call, rounding error growing with the dual coefficients,
             ~1e-6 relative for well-regularized laws; ``control_batch`` is always float64).
+        source: the name of the file the bytes came from, for messages (with bytes).
 
     Raises:
         LawFileError: a file that is missing, not HDF5, of another format or a newer version,
@@ -184,8 +187,12 @@ def load_law(
 
     from prioctl.laws.law import Level, PrioritizedLaw
 
-    p = Path(path)
-    f = _open(p)
+    if isinstance(path, bytes):
+        p = Path(source or "<law bytes>")
+        f = _open_bytes(path, p)
+    else:
+        p = Path(path)
+        f = _open(p)
     with f:
         fmt = _plain(f.attrs.get("prioctl_format"))
         if fmt not in READS:
@@ -288,3 +295,35 @@ def _open(p: Path) -> Any:
     from prioctl.io.h5open import open_readonly
 
     return open_readonly(p, LawFileError)
+
+
+def read_law_bytes(path: str | os.PathLike[str]) -> bytes:
+    """The bytes of a law file (for :func:`load_law`), with its one-line errors."""
+    p = Path(path)
+    if not p.exists():
+        raise LawFileError(f"{p} does not exist")
+    if p.is_dir():
+        raise LawFileError(f"{p} is a directory, not an HDF5 file")
+    try:
+        return p.read_bytes()
+    except OSError as exc:
+        raise LawFileError(f"Cannot read {p}: {exc.strerror or exc}") from None
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"  # at 0, 512, 1024, 2048, ... (after a user block)
+
+
+def _open_bytes(data: bytes, p: Path) -> Any:
+    """``h5py.File`` over the bytes of a file named ``p`` (in messages), read-only."""
+    import io
+
+    import h5py
+
+    offsets = [0, *(512 << k for k in range(max(len(data).bit_length() - 9, 0)))]
+    if not any(data[o : o + 8] == _HDF5_SIGNATURE for o in offsets):
+        raise LawFileError(f"{p} is not an HDF5 file")
+    try:
+        return h5py.File(io.BytesIO(data), "r")
+    except Exception as exc:  # truncated or corrupted: h5py raises OSError and others
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise LawFileError(f"Cannot open {p} (truncated or corrupted?): {msg}") from None
