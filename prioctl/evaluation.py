@@ -1,17 +1,26 @@
 """``evaluate``: score a law (or the oracle) on ball bouncing over seeded episodes.
 
 Episodes fan out through one small executor interface (:class:`Executor`): serial or a
-process pool here; a distributed engine plugs in by implementing ``map``.  Each episode is a
-pure function of (controller, preset, seed, episode index), so the results are the same
-whatever the executor and the number of jobs.
+process pool here, a Dask cluster in :mod:`prioctl.distributed`; any engine plugs in by
+implementing ``map``.  Each episode is a pure function of (controller, preset, seed, episode
+index), so the results are the same, bit for bit, whatever the executor and the number of
+jobs.
+
+A task never names a file: a law travels as the bytes :func:`evaluate` read and validated
+once (:class:`LawBytes`), and workers know a controller by those bytes' SHA-256, so a
+worker on another machine, or one started after the file was deleted or rewritten, plays
+exactly the law that was validated.
 """
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
@@ -31,24 +40,64 @@ ORACLE = "oracle"
 NULLSPACE = "nullspace"
 
 
+Progress = Callable[[int], object]
+"""``progress(n)``: n more items are done (``tqdm.update`` is one)."""
+
+
 class Executor(Protocol):
-    """Maps a picklable function over items, returning results in order."""
+    """Maps a picklable function over items, returning results in order.
+
+    An executor whose ``map`` also takes a keyword ``progress`` (:data:`Progress`) is
+    told of each item as it finishes; :func:`evaluate` feeds its progress bar that way.
+    Items may carry a large part shared by many of them (an :class:`EpisodeTask`'s law,
+    see :meth:`EpisodeTask.split_shared`), which an executor may send once per worker.
+    """
 
     def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]: ...
+
+
+def _ticks(*progress: Progress | None) -> Progress | None:
+    """One callback calling every given one (None when none is)."""
+    given = [p for p in progress if p is not None]
+    if not given:
+        return None
+
+    def tick(n: int) -> None:
+        for p in given:
+            p(n)
+
+    return tick
+
+
+def map_with_progress(
+    ex: Executor, fn: Callable[[T], R], items: Sequence[T], progress: Progress | None
+) -> list[R]:
+    """``ex.map(fn, items)``, passing ``progress`` when the executor's ``map`` takes it."""
+    if progress is not None:
+        try:
+            takes = "progress" in inspect.signature(ex.map).parameters
+        except (TypeError, ValueError):  # a builtin or C map: no signature to read
+            takes = False
+        if takes:
+            return ex.map(fn, items, progress=progress)  # type: ignore[call-arg]
+    return ex.map(fn, items)
 
 
 class SerialExecutor:
     """Runs in this process, one item after the other."""
 
-    def __init__(self, progress: Callable[[int], None] | None = None) -> None:
+    def __init__(self, progress: Progress | None = None) -> None:
         self.progress = progress
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def map(
+        self, fn: Callable[[T], R], items: Sequence[T], *, progress: Progress | None = None
+    ) -> list[R]:
+        tick = _ticks(self.progress, progress)
         out = []
         for it in items:
             out.append(fn(it))
-            if self.progress is not None:
-                self.progress(1)
+            if tick is not None:
+                tick(1)
         return out
 
 
@@ -69,7 +118,7 @@ class ProcessExecutor:
     one pool serves every ``map`` (a search evaluates many laws: the workers start once).
     """
 
-    def __init__(self, jobs: int, progress: Callable[[int], None] | None = None) -> None:
+    def __init__(self, jobs: int, progress: Progress | None = None) -> None:
         self.jobs = jobs
         self.progress = progress
         self._pool: Any = None
@@ -92,30 +141,62 @@ class ProcessExecutor:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def map(
+        self, fn: Callable[[T], R], items: Sequence[T], *, progress: Progress | None = None
+    ) -> list[R]:
+        tick = _ticks(self.progress, progress)
         if self._pool is not None:
-            return self._collect(self._pool, fn, items)
+            return self._collect(self._pool, fn, items, tick)
         pool = self._new_pool()
         try:
-            return self._collect(pool, fn, items)
+            return self._collect(pool, fn, items, tick)
         finally:  # a failing item stops the others instead of waiting for them
             pool.shutdown(wait=True, cancel_futures=True)
 
-    def _collect(self, pool: Any, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    @staticmethod
+    def _collect(
+        pool: Any, fn: Callable[[T], R], items: Sequence[T], tick: Progress | None
+    ) -> list[R]:
+        from concurrent.futures import as_completed
+
         futures = [pool.submit(fn, it) for it in items]
-        out = []
-        for f in futures:
-            out.append(f.result())
-            if self.progress is not None:
-                self.progress(1)
-        return out
+        try:
+            for f in as_completed(futures):  # ticks as they finish; results in item order
+                f.result()
+                if tick is not None:
+                    tick(1)
+        finally:
+            for f in futures:
+                f.cancel()
+        return [f.result() for f in futures]
+
+
+@dataclass(frozen=True)
+class LawBytes:
+    """A law file's bytes, known by their SHA-256 (the controller's identity on workers)."""
+
+    data: bytes = field(repr=False)
+    sha256: str
+
+    @classmethod
+    def of(cls, data: bytes) -> LawBytes:
+        return cls(data, hashlib.sha256(data).hexdigest())
+
+    def check(self) -> None:
+        """The bytes are the ones named (a worker checks before it loads them)."""
+        if hashlib.sha256(self.data).hexdigest() != self.sha256:
+            raise EvaluationError(
+                f"the law's bytes do not match their SHA-256 {self.sha256[:12]}…: damaged in "
+                "transit"
+            )
 
 
 @dataclass(frozen=True)
 class EpisodeTask:
-    """What a worker needs to play one episode (plain data: paths, names, numbers)."""
+    """What a worker needs to play one episode: plain data (texts, names, numbers and the
+    law's bytes), never a path, so it plays the same on a machine that shares no files."""
 
-    controller: str  # a law file path, "oracle" or "nullspace"
+    controller: str  # "oracle", "nullspace", or the law's name (its file; for messages only)
     preset: str  # the preset's TOML text
     preset_source: str
     mjcf: str
@@ -126,13 +207,45 @@ class EpisodeTask:
     allow_robot_mismatch: bool = False
     keep_trajectory: bool = False
     level: str = "calm"
+    law: LawBytes | None = None  # the law's bytes (None for the oracle and nullspace)
+
+    def split_shared(self) -> tuple[EpisodeTask, str, LawBytes] | None:
+        """(this task without the law's bytes, their content key, the bytes), or None when
+        there is no law: what an executor may send once per worker rather than per task."""
+        if self.law is None:
+            return None
+        return replace(self, law=None), f"prioctl-law-{self.law.sha256}", self.law
+
+    def join_shared(self, law: LawBytes) -> EpisodeTask:
+        """The task again, with the law's bytes :meth:`split_shared` took out."""
+        return replace(self, law=law)
 
 
-_CACHE: dict[tuple[str, str], Any] = {}  # per worker process: episode machinery, controller
+class _WorkerCache(threading.local):
+    """The episode machinery and controller of the last setup, per worker thread: a
+    worker with several threads never shares MuJoCo data between them."""
+
+    def __init__(self) -> None:
+        self.key: tuple[object, ...] | None = None
+        self.value: tuple[Any, Any] | None = None
+
+    def clear(self) -> None:
+        self.key = self.value = None
+
+
+_CACHE = _WorkerCache()
+
+
+def _setup_key(task: EpisodeTask) -> tuple[object, ...]:
+    """What the machinery and controller depend on: the controller (a law by its bytes'
+    SHA-256: a re-fitted file is a new controller), the robot check, the preset texts."""
+    texts = hashlib.sha256("\0".join((task.preset, task.mjcf, task.scene)).encode()).hexdigest()
+    who = task.controller if task.law is None else f"law:{task.law.sha256}"
+    return (who, task.allow_robot_mismatch, texts)
 
 
 def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
-    """The episode machinery and controller for a task, cached per worker process."""
+    """The episode machinery and controller for a task, cached per worker thread."""
     from prioctl.preset import load_preset_text
     from prioctl.sim.bouncing import (
         BouncingEpisode,
@@ -141,12 +254,9 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
         OracleController,
     )
 
-    stamp = ""
-    if task.controller not in (ORACLE, NULLSPACE):
-        st = os.stat(task.controller)
-        stamp = f"{st.st_mtime_ns}:{st.st_size}"  # a re-fitted law file is a new controller
-    key = (f"{task.controller}@{stamp}:{task.allow_robot_mismatch}", task.preset + task.mjcf)
-    if key not in _CACHE:
+    key = _setup_key(task)
+    if _CACHE.key != key or _CACHE.value is None:
+        _CACHE.clear()
         preset = load_preset_text(
             task.preset, source=task.preset_source, mjcf_text=task.mjcf, scene_text=task.scene
         )
@@ -159,16 +269,18 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
         else:
             from prioctl.io.laws import load_law
 
+            if task.law is None:
+                raise EvaluationError(f"the task of {task.controller} carries no law bytes")
+            task.law.check()
             law = load_law(
-                task.controller,
+                task.law.data,
+                source=task.controller,
                 robot_sha256=ep.robot.sha256,
                 allow_robot_mismatch=task.allow_robot_mismatch,
             )
             ctrl = LawController(law, ep.stack)
-        _CACHE.clear()
-        _CACHE[key] = (ep, ctrl)
-    ep_ctrl: tuple[Any, Any] = _CACHE[key]
-    return ep_ctrl
+        _CACHE.key, _CACHE.value = key, (ep, ctrl)
+    return _CACHE.value
 
 
 def run_episode_task(task: EpisodeTask) -> EpisodeResult:
@@ -319,12 +431,18 @@ def episode_tasks(
     level: str | None,
     allow_robot_mismatch: bool,
     keep_trajectory: bool,
+    law_bytes: LawBytes | None = None,
 ) -> tuple[Preset, DisturbanceLevel, int, list[EpisodeTask]]:
     """The preset, level, cap and the :class:`EpisodeTask` of each episode index that
     :func:`evaluate` plays for the controller ``name`` (a law file, ``oracle`` or
-    ``nullspace``; ``law`` its loaded law, checked against the preset's robot)."""
+    ``nullspace``; ``law`` its loaded law, checked against the preset's robot;
+    ``law_bytes`` the bytes it was loaded from, else the file ``name`` is read now)."""
     from prioctl.robot import mjcf_sha256
 
+    if law_bytes is None and name not in (ORACLE, NULLSPACE):
+        from prioctl.io.laws import read_law_bytes
+
+        law_bytes = LawBytes.of(read_law_bytes(name))
     pre = _preset_of(law, name, preset)
     if law is not None:
         law.check_robot(mjcf_sha256(pre.mjcf_text), allow_mismatch=allow_robot_mismatch)
@@ -344,6 +462,7 @@ def episode_tasks(
             allow_robot_mismatch=allow_robot_mismatch,
             keep_trajectory=keep_trajectory,
             level=lvl.name,
+            law=law_bytes,
         )
         for k in episodes
     ]
@@ -368,15 +487,17 @@ def evaluate(
     """Score a law, or the analytic teacher (``oracle=True``), on ball bouncing.
 
     Args:
-        law: a law file, or a :class:`PrioritizedLaw` (saved to a temporary file for the
-            workers); or ``"nullspace"`` for u₀ alone.
+        law: a law file (read once, here: the workers get its bytes, never its path), or a
+            :class:`PrioritizedLaw` (the bytes of its file); or ``"nullspace"`` for u₀
+            alone.
         oracle: evaluate the analytic teacher instead of a law.
         preset: the task (default: the law's embedded preset, else ``bouncing``).
         episodes: number of episodes; episode k uses the same throw for every controller.
         seed: seed of the throws and the camera noise.
         cap: hits per episode at most (default: the preset's, 100).
         jobs: worker processes (ignored when ``executor`` is given).
-        executor: a custom :class:`Executor`.
+        executor: a custom :class:`Executor`, e.g.
+            :class:`~prioctl.distributed.DaskExecutor` for a Dask cluster.
         allow_robot_mismatch: evaluate a law fitted on another robot anyway.
         keep_trajectories: keep each episode's trajectory in its result.
         progress: a progress bar over episodes (default: when stderr is a terminal).
@@ -394,51 +515,49 @@ def evaluate(
         raise InvalidParameterError("seed", "evaluate", "an integer ≥ 0", seed)
     if (law is None) == (not oracle):
         raise InvalidParameterError("law", "evaluate", "a law, or oracle=True (not both)", law)
-    import tempfile
-
-    from prioctl.io.laws import load_law
+    from prioctl.io.laws import load_law, read_law_bytes
     from prioctl.laws.law import PrioritizedLaw
 
-    tmpdir = None
     law_obj: PrioritizedLaw | None = None
+    data: LawBytes | None = None
     if oracle:
         name = ORACLE
     elif isinstance(law, PrioritizedLaw):
-        tmpdir = tempfile.TemporaryDirectory()
         law_obj = law
-        name = str(law.save(Path(tmpdir.name) / "law.h5"))
+        name = repr(law)
+        data = LawBytes.of(law_file_bytes(law))
     elif str(law) == NULLSPACE:
         name = NULLSPACE
     else:
         name = str(law)
-        law_obj = load_law(name)  # fails early, in one line, on a bad file
-    try:
-        pre, lvl, cap_v, tasks = episode_tasks(
-            name,
-            law_obj,
-            range(episodes),
-            preset=preset,
-            seed=int(seed),
-            cap=cap,
-            level=level,
-            allow_robot_mismatch=allow_robot_mismatch,
-            keep_trajectory=keep_trajectories,
-        )
-        _CACHE.clear()  # forked workers and the serial executor start from a clean cache
-        show = sys.stderr.isatty() if progress is None else progress
-        bar = None
-        if show:
-            from tqdm import tqdm
+        data = LawBytes.of(read_law_bytes(name))  # read once: these bytes are played
+        law_obj = load_law(data.data, source=name)  # fails early, in one line, on a bad file
+    pre, lvl, cap_v, tasks = episode_tasks(
+        name,
+        law_obj,
+        range(episodes),
+        preset=preset,
+        seed=int(seed),
+        cap=cap,
+        level=level,
+        allow_robot_mismatch=allow_robot_mismatch,
+        keep_trajectory=keep_trajectories,
+        law_bytes=data,
+    )
+    _CACHE.clear()  # forked workers and the serial executor start from a clean cache
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = None
+    if show:
+        from tqdm import tqdm
 
-            bar = tqdm(total=episodes, desc=f"eval {lvl.name}", unit="episode", file=sys.stderr)
-        tick = bar.update if bar is not None else None
-        ex = executor or (SerialExecutor(tick) if jobs == 1 else ProcessExecutor(jobs, tick))
-        results = ex.map(run_episode_task, tasks)
+        bar = tqdm(total=episodes, desc=f"eval {lvl.name}", unit="episode", file=sys.stderr)
+    tick = bar.update if bar is not None else None
+    try:
+        ex = executor or (SerialExecutor() if jobs == 1 else ProcessExecutor(jobs))
+        results = map_with_progress(ex, run_episode_task, tasks, tick)
+    finally:
         if bar is not None:
             bar.close()
-    finally:
-        if tmpdir is not None:
-            tmpdir.cleanup()
     label = ORACLE if oracle else (NULLSPACE if name == NULLSPACE else str(law))
     return Evaluation(
         controller=label if not isinstance(law, PrioritizedLaw) else repr(law),
@@ -451,6 +570,14 @@ def evaluate(
         level=lvl.name,
         tasks=_task_slices(pre),
     )
+
+
+def law_file_bytes(law: PrioritizedLaw) -> bytes:
+    """The bytes of ``law``'s file (``law.save`` into a temporary folder, read back)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        return law.save(Path(tmp) / "law.h5").read_bytes()
 
 
 def save_trajectories(evaluation: Evaluation, path: str | os.PathLike[str]) -> Path:
