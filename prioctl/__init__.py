@@ -30,6 +30,7 @@ _LAZY = {
     "load_law": ("prioctl.io.laws", "load_law"),
     "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
     "evaluate": ("prioctl.evaluation", "evaluate"),
+    "DaskExecutor": ("prioctl.distributed", "DaskExecutor"),  # Dask itself: when used
     "search": ("prioctl.ordering", "search"),
     "SearchResult": ("prioctl.ordering", "SearchResult"),
     "FitSettings": ("prioctl.laws.settings", "FitSettings"),
@@ -59,6 +60,7 @@ except PackageNotFoundError:  # running from a source tree without installing
     __version__ = "0+unknown"
 
 __all__ = [
+    "DaskExecutor",
     "Demos",
     "FitSettings",
     "InvalidParameterError",
