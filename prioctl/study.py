@@ -37,6 +37,7 @@ import numpy as np
 from prioctl.errors import InvalidParameterError, PrioctlError
 
 if TYPE_CHECKING:
+    from prioctl.evaluation import Executor
     from prioctl.laws.law import PrioritizedLaw
 
 PRIMITIVES = ("hit", "move", "orient")
@@ -104,7 +105,8 @@ class StudyConfig:
             folds in the smoke run).  The kernel rows use them with ``model="kernel"``,
             ``kernel_max_support`` and ``kernel_lam_grid`` where they leave those unset;
             with ``model="kernel"`` the rows are kernel laws and there are no extra rows.
-        jobs: worker processes of the evaluation.
+        jobs: worker processes of the evaluation (unless :func:`reproduce` is given an
+            executor).
     """
 
     seconds: float = 30.0
@@ -408,6 +410,7 @@ def reproduce(
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
     force: bool = False,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
     """Run the whole study into the folder ``out`` and return the report (table.json).
 
@@ -415,7 +418,8 @@ def reproduce(
     ``sweep.png``/``.csv``, ``levels.png``/``.csv`` and the fitted laws (``laws/``).
     Everything is built in a hidden temporary folder beside ``out`` and moved in at the
     end, so a failed or interrupted run leaves ``out`` as it was.  A previous study there
-    is replaced only with ``force=True``.
+    is replaced only with ``force=True``.  ``executor`` plays every episode (e.g. a
+    :class:`~prioctl.distributed.DaskExecutor`; ``config.jobs`` is then ignored).
     """
     from prioctl.io.atomic import check_output_dir, staged_folder
     from prioctl.preset import load_preset
@@ -444,7 +448,7 @@ def reproduce(
     if MISMATCH not in levels:
         raise InvalidParameterError("preset", "reproduce", f"a level named {MISMATCH!r}", levels)
     with staged_folder(final) as root:
-        report = _run(cfg, root, levels, ladder, progress, stamp, t0)
+        report = _run(cfg, root, levels, ladder, progress, stamp, t0, executor)
     stamp(f"wrote {final}/: table.md, table.json, table.csv, table.png, sweep.*, levels.*")
     return report
 
@@ -457,6 +461,7 @@ def _run(
     progress: bool | None,
     stamp: Callable[[str], None],
     t0: float,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
     from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.io.demos import load_demos
@@ -470,7 +475,8 @@ def _run(
     )
     stamp(f"recorded demos.h5 ({cfg.seconds:g} s per primitive)")
 
-    ex: Any = SerialExecutor() if cfg.jobs == 1 else ProcessExecutor(cfg.jobs)
+    ex: Any = executor or (SerialExecutor() if cfg.jobs == 1 else ProcessExecutor(cfg.jobs))
+    own_pool = executor is None and isinstance(ex, ProcessExecutor)  # one pool for the study
     rows: list[Row] = []
     oracle = Row("oracle", "oracle", {"controller": "the analytic teacher"})
 
@@ -487,7 +493,7 @@ def _run(
         )
         return Cell(level, list(res.hits), res.task_error().get("mean", float("nan")))
 
-    if isinstance(ex, ProcessExecutor):
+    if own_pool:
         ex.__enter__()
     try:
         # 1. the oracle at every level: the comparison rule reads it
@@ -561,7 +567,7 @@ def _run(
         finally:
             demos.close()
     finally:
-        if isinstance(ex, ProcessExecutor):
+        if own_pool:
             ex.__exit__(None, None, None)
     report = _report(
         cfg, rows, oracle, comp, nxt, levels, level_fits, time.perf_counter() - t0, models[0][0]
