@@ -8,6 +8,8 @@ from typing import Any
 
 import click
 
+from .scheduler import dask_executor, scheduler_options
+
 
 @click.command("eval")
 @click.argument("law", required=False, type=click.Path(path_type=Path))
@@ -37,7 +39,14 @@ import click
 @click.option(
     "--list-levels", is_flag=True, help="List the preset's levels of difficulty and exit."
 )
-@click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option(
+    "--jobs",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Worker processes (ignored with --scheduler).",
+)
+@scheduler_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option(
     "--save-trajectories",
@@ -68,6 +77,8 @@ def eval_cmd(
     level: str | None,
     list_levels: bool,
     jobs: int,
+    scheduler: str | None,
+    scheduler_timeout: float,
     as_json: bool,
     save_trajectories: Path | None,
     allow_robot_mismatch: bool,
@@ -86,6 +97,9 @@ def eval_cmd(
     restitution per hit, camera noise and latency, a robot that differs from the model);
     episode k of a level is the same for every law, so rows of a table compare alike.
     The mean is printed with a 95 % bootstrap interval over episodes.
+
+    --scheduler plays the episodes on a Dask cluster (docs: cluster.md); the law's bytes
+    travel to the workers, which need no shared files; the results are those of --jobs 1.
     """
     from prioctl.evaluation import evaluate
     from prioctl.evaluation import save_trajectories as save
@@ -102,19 +116,21 @@ def eval_cmd(
         check_writable(save_trajectories)
     if plot is not None:
         _check_plot(plot)
-    res = evaluate(
-        law,
-        oracle=oracle,
-        preset=preset_name,
-        episodes=episodes,
-        seed=seed,
-        cap=cap,
-        jobs=jobs,
-        allow_robot_mismatch=allow_robot_mismatch,
-        keep_trajectories=save_trajectories is not None,
-        progress=False if quiet else None,
-        level=level,
-    )
+    with dask_executor(scheduler, scheduler_timeout, quiet=quiet) as executor:
+        res = evaluate(
+            law,
+            oracle=oracle,
+            preset=preset_name,
+            episodes=episodes,
+            seed=seed,
+            cap=cap,
+            jobs=jobs,
+            executor=executor,
+            allow_robot_mismatch=allow_robot_mismatch,
+            keep_trajectories=save_trajectories is not None,
+            progress=False if quiet else None,
+            level=level,
+        )
     if save_trajectories is not None:
         save(res, save_trajectories)
     drawn = None

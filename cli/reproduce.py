@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from .fit import order_fit_options, settings_from
+from .scheduler import dask_executor, scheduler_options
 
 
 @click.command("reproduce")
@@ -26,8 +27,13 @@ from .fit import order_fit_options, settings_from
     help="Folder for table.md/.json/.csv, table.png, sweep.*, levels.*, demos.h5, laws/.",
 )
 @click.option(
-    "--jobs", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Worker processes (ignored with --scheduler).",
 )
+@scheduler_options
 @order_fit_options
 @click.option(
     "--episodes",
@@ -56,6 +62,8 @@ def reproduce_cmd(
     quick: bool,
     output: Path,
     jobs: int,
+    scheduler: str | None,
+    scheduler_timeout: float,
     episodes: int | None,
     cap: int | None,
     seconds: float | None,
@@ -77,7 +85,8 @@ def reproduce_cmd(
     The fit options are those of `prioctl fit` (--single excepted: the study fits both);
     the kernel rows take them with --model kernel, at most 1000 support samples and the
     lambda grid 0.01,1,100 unless --max-support / --lam-grid say otherwise.  --seed seeds
-    the recording, the fits and the episodes.
+    the recording, the fits and the episodes.  --scheduler plays the episodes on a Dask
+    cluster (the recording and the fits stay here).
     """
     from prioctl.io.atomic import check_output_dir
     from prioctl.study import StudyConfig, reproduce, table_markdown
@@ -93,11 +102,13 @@ def reproduce_cmd(
         if val is not None:
             changes[key] = val
     cfg = StudyConfig.smoke(**changes) if quick else StudyConfig(**changes)  # type: ignore[arg-type]
-    rep = reproduce(
-        output,
-        cfg,
-        progress=False if quiet else None,
-        log=(lambda s: None) if quiet else None,
-        force=force,
-    )
+    with dask_executor(scheduler, scheduler_timeout, quiet=quiet) as executor:
+        rep = reproduce(
+            output,
+            cfg,
+            progress=False if quiet else None,
+            log=(lambda s: None) if quiet else None,
+            force=force,
+            executor=executor,
+        )
     click.echo(table_markdown(rep))

@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from .fit import order_fit_options, settings_from
+from .scheduler import dask_executor, scheduler_options
 
 
 @click.command("search")
@@ -62,7 +63,14 @@ from .fit import order_fit_options, settings_from
 )
 @click.option("--force", is_flag=True, help="Allow exhaustive search above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
-@click.option("--jobs", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option(
+    "--jobs",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Worker processes (ignored with --scheduler).",
+)
+@scheduler_options
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option(
@@ -84,6 +92,8 @@ def search_cmd(
     force: bool,
     overwrite: bool,
     jobs: int,
+    scheduler: str | None,
+    scheduler_timeout: float,
     as_json: bool,
     quiet: bool,
     output: Path | None,
@@ -95,7 +105,8 @@ def search_cmd(
     evaluated on the same episodes (common random numbers).  Fitted levels are shared
     between orders with the same primitives below them (Algorithm 1 is bottom-up); the
     count of level fits is reported.  --seed seeds every random choice, the fits' and the
-    episodes' (--episode-seed sets the episodes' apart).
+    episodes' (--episode-seed sets the episodes' apart).  --scheduler plays the episodes
+    on a Dask cluster (each order's law travels once per worker).
     """
     from prioctl.ordering import check_previous_search, save_search, search
 
@@ -112,20 +123,22 @@ def search_cmd(
 
         check_output_dir(output)
         check_previous_search(output, overwrite)
-    res = search(
-        demos,
-        strategy,
-        settings,
-        primitives=primitives,
-        level=level,
-        episodes=episodes,
-        episode_seed=episode_seed,
-        cap=cap,
-        jobs=jobs,
-        top=top,
-        force=force,
-        progress=False if quiet else None,
-    )
+    with dask_executor(scheduler, scheduler_timeout, quiet=quiet) as executor:
+        res = search(
+            demos,
+            strategy,
+            settings,
+            primitives=primitives,
+            level=level,
+            episodes=episodes,
+            episode_seed=episode_seed,
+            cap=cap,
+            jobs=jobs,
+            top=top,
+            force=force,
+            executor=executor,
+            progress=False if quiet else None,
+        )
     if output is not None:
         save_search(res, output, overwrite=overwrite)
     if as_json:

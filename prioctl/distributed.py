@@ -48,11 +48,12 @@ class SchedulerError(PrioctlError):
 
 def require_distributed(what: str = "--scheduler") -> ModuleType:
     """The ``distributed`` module, or :class:`DaskMissingError` naming the extra."""
+    import importlib
+
     try:
-        import distributed
+        return importlib.import_module("distributed")
     except ImportError:
         raise DaskMissingError(what) from None
-    return distributed
 
 
 def connect(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Any:
@@ -65,14 +66,21 @@ def connect(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Any:
 
     Raises:
         DaskMissingError: ``dask.distributed`` is not installed.
-        SchedulerError: no scheduler answered at ``address`` within ``timeout``, or the
-            address is malformed.
+        SchedulerError: no scheduler answered at ``address`` within ``timeout``, the
+            address is malformed, or what answered is not a Dask scheduler.
     """
     d = require_distributed()
     if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not timeout > 0:
         raise InvalidParameterError("timeout", "connect", "a number of seconds > 0", timeout)
+    import time
+
+    t0 = time.monotonic()
     try:
-        return d.Client(address, timeout=timeout, set_as_default=False)
+        # a first contact on its own: a Client that fails half-way would linger and try
+        # to close itself at exit
+        _probe(d, address, timeout)
+        left = max(timeout - (time.monotonic() - t0), 1.0)
+        return d.Client(address, timeout=left, set_as_default=False)
     except (OSError, TimeoutError):
         raise SchedulerError(
             f"Cannot reach the Dask scheduler at {address} within {timeout:g} s: check that "
@@ -80,10 +88,34 @@ def connect(address: str, *, timeout: float = DEFAULT_TIMEOUT) -> Any:
             "(--scheduler-timeout to wait longer)"
         ) from None
     except (ValueError, TypeError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise SchedulerError(
-            f"{address!r} is not a Dask scheduler address (tcp://HOST:8786): {msg}"
+            f"{address!r} is not a Dask scheduler address (tcp://HOST:8786): {_line(exc)}"
         ) from None
+    except Exception as exc:  # something answered, and it does not speak Dask
+        raise SchedulerError(
+            f"Cannot connect to a Dask scheduler at {address} (is it one?): "
+            f"{type(exc).__name__}: {_line(exc)}"
+        ) from None
+
+
+def _probe(d: ModuleType, address: str, timeout: float) -> None:
+    """Open and close one connection to the scheduler (its handshake included)."""
+    import asyncio
+
+    async def go() -> None:
+        args = d.security.Security().get_connection_args("client")
+        comm = await d.comm.connect(address, timeout=timeout, **args)
+        await comm.close()
+
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:  # no event loop runs in this thread (the usual case)
+        asyncio.run(go())
+    # else (a notebook's loop): the Client's own connection is the first contact
+
+
+def _line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def _joined(fn: Callable[[Any], R], item: Any, shared: Any) -> R:
@@ -152,7 +184,7 @@ class DaskExecutor:
                 fut = self.client.submit(fn, it, key=key, retries=self.retries, pure=False)
             else:
                 light, shared_key, value = parts
-                ref = self._share(d, shared_key, value)
+                ref = self._share(shared_key, value)
                 fut = self.client.submit(
                     _joined, fn, light, ref, key=key, retries=self.retries, pure=False
                 )
@@ -161,7 +193,7 @@ class DaskExecutor:
         out: list[Any] = [None] * len(futures)
         done = False
         try:
-            for fut, res in d.as_completed(futures, with_results=True):
+            for fut, res in d.as_completed(futures, loop=self.client.loop, with_results=True):
                 out[index[fut.key]] = res
                 if tick is not None:
                     tick(1)
@@ -173,17 +205,16 @@ class DaskExecutor:
                 f"{exc.allowed_failures}); see the workers' logs"
             ) from None
         except d.CancelledError as exc:
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise SchedulerError(
-                f"the Dask cluster at {self.address} dropped the work ({msg}): did the "
-                "scheduler stop?"
+                f"the Dask cluster at {self.address} dropped the work ({_line(exc)}): did "
+                "the scheduler stop?"
             ) from None
         finally:
             if not done:  # a failing item stops the others instead of waiting for them
                 self.client.cancel(futures)
         return out
 
-    def _share(self, d: ModuleType, key: str, value: Any) -> Any:
+    def _share(self, key: str, value: Any) -> Any:
         """The future of the shared part ``value`` under its content ``key``, on every
         worker (submitted and copied the first time; the cached one afterwards)."""
         fut = self._shared.get(key)
@@ -191,9 +222,9 @@ class DaskExecutor:
             self._shared.move_to_end(key)
             return fut
         fut = self.client.submit(_identity, value, key=key, pure=False)
-        d.wait([fut])
-        # every worker holds a copy before the tasks are placed: the scheduler places a
-        # task on the workers that hold its inputs, so one copy would keep them all there
+        # every worker holds a copy before the tasks are placed (replicate waits for the
+        # key first): the scheduler places a task on the workers that hold its inputs, so
+        # one copy would keep them all there
         self.client.replicate([fut])
         self._shared[key] = fut
         while len(self._shared) > SHARED_KEPT:
