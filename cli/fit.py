@@ -124,6 +124,26 @@ _OPTIONS: list[Callable[[Any], Any]] = [
         help="Kernel levels train on at most this many samples (seeded subsample).",
     ),
     click.option(
+        "--approx",
+        type=click.Choice(["exact", "nystroem"]),
+        default="exact",
+        show_default=True,
+        help="How --model kernel solves a level. exact: the n x n dual system (O(n^3), "
+        "n = the level's samples; about 30 000 fit on 24 GiB); nystroem: a weighted ridge on "
+        "M Nystroem features of the same kernel and bandwidth (O(n M^2); control() evaluates "
+        "the kernel at M landmarks). The landmarks are drawn uniformly without replacement "
+        "from each level's samples with --seed; with M equal to a level's samples every "
+        "sample is one (the exact law).",
+    ),
+    click.option(
+        "--components",
+        type=click.IntRange(min=1),
+        default=None,
+        metavar="M",
+        help="Nystroem landmarks per level (--approx nystroem only; at most a level's "
+        "samples). Default: 2000, or a level's samples if fewer.",
+    ),
+    click.option(
         "--folds",
         type=click.IntRange(min=2),
         default=5,
@@ -177,6 +197,8 @@ def settings_from(opts: dict[str, Any]) -> Any:
         rule=opts.pop("rule"),
         bandwidth=opts.pop("bandwidth"),
         max_support=opts.pop("max_support"),
+        approx=opts.pop("approx"),
+        components=opts.pop("components"),
         folds=opts.pop("folds"),
         lam_grid=_grid(opts.pop("lam_grid"), "--lam-grid"),
         alpha_grid=_grid(opts.pop("alpha_grid"), "--alpha-grid"),
@@ -189,6 +211,10 @@ def report(law: Any) -> list[str]:
     m = law.meta
     kind = "single model" if m["single"] else "order " + " ⪰ ".join(law.order)
     model = m["model"] + (f" ({m['kernel']})" if m["model"] == "kernel" else "")
+    approx = {lv.info.get("approx") for lv in law.levels} - {None}
+    if approx:
+        comps = ", ".join(str(lv.info.get("components", "?")) for lv in law.levels)
+        model += f", Nystroem M = {comps}"
     out = [
         f"fitted {model} law ({kind}): lam {m['lam']:g}, alpha {m['alpha']:g} "
         f"({m['alpha_mode']}), metric {m['metric']}, scaling {m['scaling']}"

@@ -357,7 +357,7 @@ class _Fitter:
             if lam is not None:
                 cfg = cfg.replace(lam=float(lam))
             if single:
-                self.F._check_sizes(self.base, True)
+                self.F._check_sizes(self.base, cfg)
             self.laws[key] = self.F._fit_problem(
                 self.demos,
                 self.F._reorder(self.base, order),

@@ -33,6 +33,7 @@ from prioctl.laws.cholesky import (
 from prioctl.laws.kernels import Kernel, median_bandwidth
 from prioctl.laws.regression import (
     NonFiniteInputError,
+    NystroemKernelRidge,
     SampleWeightError,
     WeightedKernelRidge,
     WeightedRidge,
@@ -168,6 +169,8 @@ def _expected_failed_checks(est: object) -> dict[str, str]:
         WeightedKernelRidge(kernel="rbf", bandwidth=2.0),
         WeightedKernelRidge(kernel="linear+rbf", bandwidth=2.0, lam=1e-3),
         WeightedKernelRidge(kernel="linear", lam=1e-3),
+        NystroemKernelRidge(kernel="rbf", bandwidth=2.0, n_components=100),
+        NystroemKernelRidge(kernel="linear+rbf", bandwidth=2.0, lam=1e-3, n_components=30),
     ],
     expected_failed_checks=_expected_failed_checks,
 )
@@ -343,7 +346,7 @@ def test_crkr_requires_costs_and_rwr_refuses_them() -> None:
         WeightedKernelRidge(regularizer="crkr").fit(X, Y, sample_cost=-np.ones(10))
 
 
-@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge])
+@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge, NystroemKernelRidge])
 @pytest.mark.parametrize("where", ["X", "y", "sample_weight"])
 def test_nan_or_inf_input_names_the_first_bad_row(cls: type, where: str) -> None:
     X, Y, w, _ = _data(n=20)
@@ -353,7 +356,7 @@ def test_nan_or_inf_input_names_the_first_bad_row(cls: type, where: str) -> None
         cls().fit(X, Y, sample_weight=w)
 
 
-@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge])
+@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge, NystroemKernelRidge])
 def test_predict_rejects_nan_and_requires_a_fit(cls: type) -> None:
     X, Y, _, Xt = _data(n=20)
     with pytest.raises(NotFittedError):
@@ -364,7 +367,7 @@ def test_predict_rejects_nan_and_requires_a_fit(cls: type) -> None:
         est.predict(Xt)
 
 
-@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge])
+@pytest.mark.parametrize("cls", [WeightedRidge, WeightedKernelRidge, NystroemKernelRidge])
 def test_negative_or_all_zero_weights_raise(cls: type) -> None:
     X, Y, w, _ = _data(n=20)
     w[4] = -1.0

@@ -114,6 +114,15 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
             else:
                 lg.create_dataset("support", data=level.support)
                 lg.create_dataset("dual_coef", data=level.dual_coef)
+                if level.nystroem is not None:
+                    ny = lg.create_group("nystroem")
+                    ny.attrs["method"] = (
+                        "weighted ridge on the Nystroem features k(z, support) @ projection; "
+                        "dual_coef = projection @ weights"
+                    )
+                    ny.create_dataset("projection", data=level.nystroem.projection)
+                    ny.create_dataset("weights", data=level.nystroem.weights)
+                    ny.create_dataset("landmark_index", data=level.nystroem.landmark_index)
         diag = meta.get("diagnostics")
         if diag is not None:
             _write_diagnostics(f.create_group("diagnostics"), diag, int(meta.get("folds", 5)))
@@ -219,6 +228,7 @@ def load_law(
                 lg = f["levels"][key]
                 kernel = str(lg.attrs["kernel"])
                 info = {k[5:]: _plain(v) for k, v in lg.attrs.items() if k.startswith("info_")}
+                nystroem = _read_nystroem(lg, p, key) if "nystroem" in lg else None
                 ranked.append(
                     (
                         int(lg.attrs["priority"]),
@@ -237,6 +247,7 @@ def load_law(
                             whitening=(
                                 lg["scaler_whitening"][()] if "scaler_whitening" in lg else None
                             ),
+                            nystroem=nystroem,
                         ),
                     )
                 )
@@ -281,6 +292,45 @@ def load_law(
         law.check_robot(robot_sha256, allow_mismatch=allow_robot_mismatch)
     del h5py
     return law
+
+
+NYSTROEM_RTOL = 1e-9
+"""Relative tolerance of ``dual_coef = projection @ weights`` in a Nyström level."""
+
+
+def _read_nystroem(lg: Any, p: Path, key: str) -> Any:
+    """A Nyström level's map, checked against the level's dual coefficients (the law runs
+    on ``dual_coef``; a file whose parts disagree with it is refused)."""
+    from prioctl.laws.law import NystroemMap
+
+    g = lg["nystroem"]
+    where = f"{p}:/levels/{key}/nystroem"
+    nm = NystroemMap(
+        projection=np.asarray(g["projection"][()], dtype=np.float64),
+        weights=np.asarray(g["weights"][()], dtype=np.float64),
+        landmark_index=np.asarray(g["landmark_index"][()], dtype=np.int64),
+    )
+    dual = lg["dual_coef"][()] if "dual_coef" in lg else None
+    P, w = nm.projection, nm.weights
+    if dual is None or P.ndim != 2 or w.ndim != 2 or P.shape[1] != w.shape[0]:
+        raise LawFileError(
+            f"{where}: projection {P.shape} and weights {w.shape} do not compose to "
+            f"dual_coef {None if dual is None else dual.shape}"
+        )
+    beta = P @ w
+    if beta.shape != dual.shape:
+        raise LawFileError(
+            f"{where}: projection @ weights has shape {beta.shape}, dual_coef {dual.shape}"
+        )
+    err = float(np.max(np.abs(beta - dual), initial=0.0))
+    ref = float(np.max(np.abs(dual), initial=0.0))
+    if not err <= NYSTROEM_RTOL * max(ref, 1e-300):
+        raise LawFileError(
+            f"{where}: dual_coef differs from projection @ weights by {err:.3g} "
+            f"(relative {err / max(ref, 1e-300):.3g} > {NYSTROEM_RTOL:g}); the file is "
+            "corrupted or was edited: refit the law"
+        )
+    return nm
 
 
 def _plain(v: Any) -> Any:

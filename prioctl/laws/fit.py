@@ -372,24 +372,49 @@ def _fit_level(
         if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
             theta = sc.whitening @ theta
         return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
-    from prioctl.laws.regression import WeightedKernelRidge
+    from prioctl.laws.regression import NystroemKernelRidge, WeightedKernelRidge
 
     sel = np.arange(n)
     if cfg.max_support is not None and n > cfg.max_support:
         rng = np.random.default_rng([cfg.seed, len(lower), n])
         sel = np.sort(rng.choice(n, size=cfg.max_support, replace=False))
         info["n_support_subsampled_from"] = n
-    kest = WeightedKernelRidge(
-        kernel=cfg.kernel,
-        bandwidth=cfg.bandwidth,
-        lam=lam,
-        regularizer=cfg.regularizer,
-        random_state=cfg.seed,
-    )
+    kest: WeightedKernelRidge
+    if cfg.approx == "nystroem":
+        # M landmarks, at most the level's samples (a held-out fold trains on fewer than the
+        # whole recording); the choice is seeded by the level's place and sample count
+        kest = NystroemKernelRidge(
+            kernel=cfg.kernel,
+            bandwidth=cfg.bandwidth,
+            lam=lam,
+            regularizer=cfg.regularizer,
+            n_components=min(components(cfg, sel.shape[0]), sel.shape[0]),
+            random_state=np.random.default_rng([cfg.seed, len(lower), n, 1]),
+        )
+    else:
+        kest = WeightedKernelRidge(
+            kernel=cfg.kernel,
+            bandwidth=cfg.bandwidth,
+            lam=lam,
+            regularizer=cfg.regularizer,
+            random_state=cfg.seed,
+        )
     kw: dict[str, Any] = {"sample_weight": w[sel]}
     if cfg.regularizer == "crkr":
         kw["sample_cost"] = cost[sel]
     kest.fit(z[sel], uhat[sel], **kw)
+    nystroem = None
+    if isinstance(kest, NystroemKernelRidge):
+        from prioctl.laws.law import NystroemMap
+
+        info["approx"] = "nystroem"
+        info["components"] = int(kest.n_components_)
+        info["nystroem_rank"] = int(kest.rank_)
+        nystroem = NystroemMap(
+            projection=np.asarray(kest.projection_, dtype=np.float64),
+            weights=np.asarray(kest.feature_coef_, dtype=np.float64),
+            landmark_index=np.asarray(sel[kest.support_indices_], dtype=np.int64),
+        )
     return Level(
         name,
         inputs,
@@ -402,7 +427,16 @@ def _fit_level(
         kernel=cfg.kernel,
         bandwidth=float(kest.bandwidth_),
         info=info,
+        nystroem=nystroem,
     )
+
+
+def components(cfg: FitSettings, n: int) -> int:
+    """Nyström landmarks M of a level with ``n`` samples: ``cfg.components``, or
+    :data:`~prioctl.laws.settings.DEFAULT_COMPONENTS` capped at ``n``."""
+    from prioctl.laws.settings import DEFAULT_COMPONENTS
+
+    return int(cfg.components) if cfg.components is not None else min(DEFAULT_COMPONENTS, n)
 
 
 def _fit_levels(
@@ -553,23 +587,42 @@ def _held_out(
     return sums.errors(problem)
 
 
-def _check_sizes(problem: _Problem, single: bool) -> None:
-    """Refuse data with fewer samples than features (before any fold is tried)."""
-    if single:
-        n = sum(d.n for d in problem.data.values())
-        dim = len(problem.index(tuple(problem.dims)))
+def _check_sizes(problem: _Problem, cfg: FitSettings) -> None:
+    """Refuse data with fewer samples than features, and more Nyström landmarks than a
+    level has samples (before any fold is tried)."""
+    if cfg.single:
+        levels = [
+            (
+                "the union of all primitives",
+                sum(d.n for d in problem.data.values()),
+                len(problem.index(tuple(problem.dims))),
+            )
+        ]
+    else:
+        levels = [
+            (f"primitive {name!r}", d.n, len(problem.index((name,))))
+            for name, d in problem.data.items()
+        ]
+    for where, n, dim in levels:
         if n <= dim:
             raise FitError(
-                f"the union of all primitives has {n} samples, fewer than its {dim} features; "
+                f"{where} has {n} samples, fewer than its {dim} features; "
                 "record longer demonstrations"
             )
-        return
-    for name, d in problem.data.items():
-        dim = len(problem.index((name,)))
-        if d.n <= dim:
+    if cfg.approx == "nystroem" and cfg.components is not None:
+        cap = min(n for _, n, _ in levels)
+        if cfg.max_support is not None:
+            cap = min(cap, cfg.max_support)
+        if cfg.components > cap:
+            where, n, _ = min(levels, key=lambda lv: lv[1])
+            held = f"{where} has {n} samples" + (
+                f" (at most --max-support {cfg.max_support} enter a level)"
+                if cfg.max_support is not None and cfg.max_support < n
+                else ""
+            )
             raise FitError(
-                f"primitive {name!r} has {d.n} samples, fewer than its {dim} features; "
-                "record longer demonstrations"
+                f"components {cfg.components} (--components) is more Nyström landmarks than "
+                f"a level has samples: {held}; use {cap} or fewer (landmarks are samples)"
             )
 
 
@@ -735,7 +788,7 @@ def _prepare(
             raise FitError(str(exc)) from None
     seq = _check_order(order, demos)
     problem = _problem(demos, seq, cfg.metric)
-    _check_sizes(problem, cfg.single)
+    _check_sizes(problem, cfg)
     return problem
 
 

@@ -35,6 +35,25 @@ class RobotMismatchError(PrioctlError):
 
 
 @dataclass(frozen=True)
+class NystroemMap:
+    """How a Nyström kernel level was solved (``approx="nystroem"``), kept with the law.
+
+    The level's ``support`` are the M landmarks L and its ``dual_coef`` is β = P w, so it is
+    executed like any kernel level, Δu = k(z, L) β: one M-point kernel evaluation.  These
+    are the parts of β: the Nyström features of z are f(z) = k(z, L) P, and Δu = f(z) w.
+
+    Attributes:
+        projection: P = V_r Λ_r^(−½) of K_LL = V Λ Vᵀ, (M, r).
+        weights: w, the weighted ridge's coefficients on the features, (r, nv).
+        landmark_index: the landmarks' rows in the level's training samples, (M,).
+    """
+
+    projection: FloatArray
+    weights: FloatArray
+    landmark_index: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
 class Level:
     """One level of a prioritized law (one primitive, or all of them for the single model).
 
@@ -52,6 +71,8 @@ class Level:
         whitening: kernel levels of a law with ``scaling="whitened"``: the (d, d) matrix R
             of z = φ_std R (C^(-1/2) of the demonstrations' correlation); None: z = φ_std.
             (Linear levels fold R into θ.)
+        nystroem: a Nyström kernel level's projection and feature weights (support are then
+            its landmarks and dual_coef = projection @ weights); None for an exact level.
     """
 
     name: str
@@ -66,6 +87,7 @@ class Level:
     bandwidth: float = 1.0
     info: dict[str, Any] = field(default_factory=dict)
     whitening: FloatArray | None = None
+    nystroem: NystroemMap | None = None
 
     @property
     def is_kernel(self) -> bool:

@@ -37,6 +37,7 @@ except ImportError:  # pragma: no cover - older scikit-learn
 
 from prioctl.errors import InvalidParameterError, PrioctlError
 from prioctl.laws.cholesky import (
+    NotPositiveDefiniteError,
     NumericalWarning,
     check_memory,
     cho_factor_inplace,
@@ -194,46 +195,9 @@ class WeightedKernelRidge(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         """
         owner = type(self).__name__
         lam = _check_lam(self.lam, owner)
-        if not isinstance(self.kernel, str) or self.kernel not in KERNEL_NAMES:
-            valid = "a str among {" + ", ".join(repr(k) for k in KERNEL_NAMES) + "}"
-            raise InvalidParameterError("kernel", owner, valid, self.kernel)
-        if self.regularizer not in REGULARIZERS:
-            valid = "a str among {" + ", ".join(repr(r) for r in REGULARIZERS) + "}"
-            raise InvalidParameterError("regularizer", owner, valid, self.regularizer)
-        bandwidth = self.bandwidth
-        if bandwidth is not None and not (
-            _is_real(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0
-        ):
-            raise InvalidParameterError("bandwidth", owner, "a float > 0 or None", bandwidth)
+        bandwidth = _check_kernel_params(self, owner)
         Xa, Y, w, one_d = _validate_fit(self, X, y, sample_weight)
-        n = Xa.shape[0]
-        if self.regularizer == "crkr":
-            if sample_cost is None:
-                raise InvalidParameterError(
-                    "sample_cost", f"{owner}.fit", "an array of n costs ≥ 0 for 'crkr'", None
-                )
-            cost = _vector(sample_cost, n, "sample_cost", f"{owner}.fit")
-            if np.any(cost < 0):
-                raise SampleWeightError(
-                    f"sample_cost must be ≥ 0; row {int(np.argmax(cost < 0))} is negative."
-                )
-            with np.errstate(over="ignore"):
-                reg = lam * cost  # λ c_t, (n,)
-        else:
-            if sample_cost is not None:
-                raise InvalidParameterError(
-                    "sample_cost", f"{owner}.fit", "None for regularizer='rwr'", "an array"
-                )
-            with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-                reg = lam / w  # λ / w_t, (n,); w_t = 0: infinite
-            if lam == 0.0:
-                reg = np.zeros(n)
-        keep = (w > 0) & np.isfinite(reg)  # rows in the support set
-        if not keep.any():
-            raise SampleWeightError(
-                f"No sample has a finite regularization λ/w in {owner}.fit (all weights "
-                "underflow); use larger weights or a smaller lam."
-            )
+        reg, keep = _regularization(self.regularizer, lam, w, sample_cost, owner)
         idx = np.flatnonzero(keep)  # (n_s,)
         S = np.ascontiguousarray(Xa[idx])  # (n_s, d)
         U = np.asfortranarray(Y[idx])  # (n_s, k)
@@ -285,6 +249,308 @@ class WeightedKernelRidge(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         tags = super().__sklearn_tags__()
         tags.target_tags.multi_output = True
         return tags
+
+
+class NystroemKernelRidge(WeightedKernelRidge):
+    """:class:`WeightedKernelRidge` on M Nyström features of its kernel (Williams & Seeger,
+    NIPS 2001): O(n M²) to fit instead of O(n³), and M kernel evaluations per prediction.
+
+    The exact estimator solves ``A = (K + λ diag(r))⁻¹ U``, the dual of the weighted ridge
+    ``min_f Σ_t ω_t ‖f(s_t) − u_t‖² + λ ‖f‖²_H`` with ω_t = 1/r_t (``rwr``: r = 1/w, so ω = w;
+    ``crkr``: r = c, so ω = 1/c, floored as the linear model's ``crkr`` weights).  Here f is
+    restricted to the span of the kernel at M landmarks L (a seeded uniform choice among the
+    samples of weight > 0; all of them when M is their number): f(s) = k(s, L) β.  With
+    ``K_LL = V Λ Vᵀ`` and the projection ``P = V_r Λ_r^(−½)`` (eigenvalues above
+    ε·λ_max kept, r ≤ M of them), the features ``F = K_nL P`` turn the problem into the
+    ridge ``w = (Fᵀ Ω F + λ I)⁻¹ Fᵀ Ω U`` (r × r, accumulated over blocks of rows: the n × M
+    matrix is never held) and ``β = P w``.  With every sample a landmark and K of full
+    rank, β equals the exact A (push-through identity); with the linear kernel and M ≥ d
+    landmarks spanning the features, the law equals :class:`WeightedRidge`'s.
+
+    Args:
+        kernel, bandwidth, lam, regularizer: as :class:`WeightedKernelRidge` (the median
+            heuristic runs on every sample of weight > 0, as the exact fit's does, so both
+            use the same bandwidth on the same data).
+        n_components: M ≥ 1 landmarks; more than the samples of weight > 0 is clipped to
+            them (``n_components_`` is the number used).
+        random_state: seed or generator of the landmark choice and the median heuristic's
+            subsample.
+
+    Attributes:
+        dual_coef_: β = P w, (M, k): the law evaluates k(s, L) β like an exact kernel level.
+        support_: the landmarks L, (M, d).
+        support_indices_: their rows in the fitted X (sorted), (M,).
+        projection_: P, (M, r).
+        feature_coef_: w, (r, k), the ridge coefficients of the features F = k(s, L) P.
+        n_components_: M used.
+        rank_: r, the eigenvalues of K_LL kept.
+        bandwidth_, jitter_ (always 0.0), n_features_in_: as :class:`WeightedKernelRidge`.
+    """
+
+    projection_: FloatArray
+    feature_coef_: FloatArray
+    n_components_: int
+    rank_: int
+
+    def __init__(
+        self,
+        kernel: str = "rbf",
+        bandwidth: float | None = None,
+        lam: float = 1e-6,
+        regularizer: str = "rwr",
+        n_components: int = 100,
+        random_state: int | np.random.Generator | None = 0,
+    ) -> None:
+        super().__init__(
+            kernel=kernel,
+            bandwidth=bandwidth,
+            lam=lam,
+            regularizer=regularizer,
+            random_state=random_state,
+        )
+        self.n_components = n_components
+
+    def fit(
+        self,
+        X: ArrayLike,
+        y: ArrayLike,
+        sample_weight: ArrayLike | None = None,
+        sample_cost: ArrayLike | None = None,
+    ) -> Self:
+        """Fit β on ``X`` (n, d), ``y`` (n,) or (n, k) (arguments as the exact fit).
+
+        Returns:
+            self.
+        """
+        owner = type(self).__name__
+        lam = _check_lam(self.lam, owner)
+        bandwidth = _check_kernel_params(self, owner)
+        m_req = self.n_components
+        if not (isinstance(m_req, numbers.Integral) and not isinstance(m_req, bool)) or m_req < 1:
+            raise InvalidParameterError("n_components", owner, "an integer ≥ 1", m_req)
+        Xa, Y, w, one_d = _validate_fit(self, X, y, sample_weight)
+        _, keep = _regularization(self.regularizer, lam, w, sample_cost, owner)
+        idx = np.flatnonzero(keep)  # (n_s,) samples in the objective
+        S = np.ascontiguousarray(Xa[idx])  # (n_s, d)
+        U = np.ascontiguousarray(Y[idx])  # (n_s, k)
+        if self.regularizer == "crkr":
+            c = _vector(sample_cost, w.shape[0], "sample_cost", f"{owner}.fit")[idx]
+            floor = 1e-12 * max(float(np.max(c)), 1e-300)
+            omega = 1.0 / np.maximum(c, floor)
+        else:
+            omega = w[idx]
+        if bandwidth is not None:
+            bw = bandwidth
+        elif self.kernel == "linear":
+            bw = 1.0
+        else:
+            bw = median_bandwidth(S, self.random_state)
+        n_s = S.shape[0]
+        m = min(int(m_req), n_s)
+        if m == n_s:
+            lm = np.arange(n_s)
+        else:
+            rng = np.random.default_rng(self.random_state)
+            lm = np.sort(rng.choice(n_s, size=m, replace=False))
+        _check_nystroem_memory(m, S.shape[1], U.shape[1], owner)
+        kern = Kernel(self.kernel, bw)
+        L = np.ascontiguousarray(S[lm])  # (M, d)
+        P = _nystroem_projection(kern, L)  # (M, r)
+        A, B = _nystroem_normal(kern, S, L, P, omega, U)  # FᵀΩF (r, r), FᵀΩU (r, k)
+        A.flat[:: A.shape[0] + 1] += lam
+        coef = _sym_solve(A, B, lam)  # w (r, k)
+        self.dual_coef_ = P @ coef  # β (M, k)
+        self.support_ = L
+        self.support_indices_ = idx[lm]
+        self.projection_ = P
+        self.feature_coef_ = coef
+        self.n_components_ = m
+        self.rank_ = int(P.shape[1])
+        self.bandwidth_ = float(bw)
+        self.jitter_ = 0.0
+        self._one_d = one_d
+        return self
+
+
+NYSTROEM_EIG_CUT = 1.0
+"""Eigenvalues of K_LL kept by the Nyström projection: above this × ε × λ_max (the rounding
+level of the eigendecomposition).  Demonstrations sampled at 500 Hz are smooth, so K_LL is
+numerically of low rank (about 100 of 750 eigenvalues survive); a cut at M·ε·λ_max, as a
+pseudo-inverse would use, dropped directions the exact law still uses at small λ."""
+
+NYSTROEM_STREAMS = 2
+"""Partial sums of FᵀΩF accumulated side by side (one thread each), whatever the number of
+CPUs: blocks of rows are dealt to them in turn and the partial sums added in a fixed order,
+so the same data give the same bits on every machine."""
+
+NYSTROEM_BLOCK_ROWS = 4096
+"""Rows of F = k(S, L) P formed at a time by one stream."""
+
+
+def _check_nystroem_memory(m: int, d: int, k: int, owner: str) -> None:
+    """Refuse, before allocating, a Nyström fit whose M × M matrices do not fit."""
+    from prioctl.laws.cholesky import MEMORY_FRACTION, MemoryBudgetError, available_memory_bytes
+
+    # K_LL and its eigenvectors, P, FᵀΩF and one partial sum per stream; two blocks of rows
+    # (n_rows × M) per stream; the data are the caller's
+    estimate = 8 * m * m * (4 + NYSTROEM_STREAMS) + 8 * NYSTROEM_STREAMS * 2 * (
+        NYSTROEM_BLOCK_ROWS * m
+    )
+    avail = available_memory_bytes()
+    if estimate > MEMORY_FRACTION * avail:
+        raise MemoryBudgetError(
+            f"{owner}.fit (M = {m} landmarks)", m, estimate, avail, MEMORY_FRACTION
+        )
+
+
+def _nystroem_projection(kern: Kernel, L: FloatArray) -> FloatArray:
+    """P = V_r Λ_r^(−½) of K_LL = V Λ Vᵀ, eigenvalues above ε·λ_max (the pseudo-inverse
+    square root: k(s, L) P are features whose inner products are the Nyström kernel)."""
+    m = L.shape[0]
+    K = kern(L)  # (M, M)
+    mu, V = linalg.eigh(K, overwrite_a=True, check_finite=False, driver="evr")
+    top = float(mu[-1]) if mu.size else 0.0
+    cut = NYSTROEM_EIG_CUT * np.finfo(np.float64).eps * max(top, 0.0)
+    kept = mu > cut
+    if not kept.any():
+        raise NotPositiveDefiniteError(m, 1, 0.0)
+    P: FloatArray = np.ascontiguousarray(V[:, kept] / np.sqrt(mu[kept]))
+    return P
+
+
+def _nystroem_normal(
+    kern: Kernel,
+    S: FloatArray,
+    L: FloatArray,
+    P: FloatArray,
+    omega: FloatArray,
+    U: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """FᵀΩF (r, r) and FᵀΩU (r, k) for F = k(S, L) P, over blocks of rows of S."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from prioctl.laws.cholesky import blas_single_thread, default_workers
+
+    n = S.shape[0]
+    r, k = P.shape[1], U.shape[1]
+    starts = list(range(0, n, NYSTROEM_BLOCK_ROWS))
+
+    def stream(j: int) -> tuple[FloatArray, FloatArray]:
+        A = np.zeros((r, r))
+        B = np.zeros((r, k))
+        for i in starts[j::NYSTROEM_STREAMS]:
+            sl = slice(i, i + NYSTROEM_BLOCK_ROWS)
+            sw = np.sqrt(omega[sl])[:, None]
+            G = kern(S[sl], L, workers=1) @ P  # F, (b, r)
+            G *= sw  # Ω^½ F
+            A += G.T @ G  # one symmetric rank-b update (BLAS syrk)
+            B += G.T @ (U[sl] * sw)
+        return A, B
+
+    with blas_single_thread():
+        if default_workers() > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(max_workers=NYSTROEM_STREAMS) as pool:
+                parts = list(pool.map(stream, range(NYSTROEM_STREAMS)))
+        else:
+            parts = [stream(j) for j in range(NYSTROEM_STREAMS)]
+    A, B = parts[0]
+    for Aj, Bj in parts[1:]:
+        A += Aj
+        B += Bj
+    A = 0.5 * (A + A.T)  # symmetric to the last bit
+    return A, B
+
+
+def _sym_solve(A: FloatArray, B: FloatArray, lam: float) -> FloatArray:
+    """Solve A X = B for a symmetric positive semi-definite A (the ridge's normal matrix,
+    λ already on its diagonal): Cholesky, else (singular or badly conditioned) the
+    eigendecomposition's pseudo-inverse with a :class:`NumericalWarning`."""
+    r = A.shape[0]
+    if np.isfinite(A).all():
+        c, info = lapack.dpotrf(A, lower=1, clean=0)
+        if info == 0:
+            anorm = float(np.abs(A).sum(axis=0).max())
+            rcond, _ = lapack.dpocon(c, anorm, uplo="L")
+            if rcond >= RCOND_MIN:
+                X, _ = lapack.dpotrs(c, B, lower=1)
+                if np.isfinite(X).all():
+                    return np.asarray(X)
+        else:
+            rcond = 0.0
+        reason = f"reciprocal condition number {rcond:.2g}" if info == 0 else "singular"
+    else:
+        raise NonFiniteInputError("the Nyström normal matrix", 0, "NystroemKernelRidge.fit")
+    warnings.warn(
+        f"The {r}×{r} Nyström normal matrix FᵀΩF + λI is {reason} (λ = {lam:g}); solving by "
+        "its eigendecomposition (pseudo-inverse).",
+        NumericalWarning,
+        stacklevel=3,
+    )
+    mu, V = linalg.eigh(A, check_finite=False)
+    cut = r * np.finfo(np.float64).eps * max(float(mu[-1]), 0.0)
+    inv = np.where(mu > cut, 1.0 / np.where(mu > cut, mu, 1.0), 0.0)
+    X2: FloatArray = V @ (inv[:, None] * (V.T @ B))
+    return X2
+
+
+# --- shared by the exact and the Nyström kernel ridge --------------------------------------
+
+
+def _check_kernel_params(est: Any, owner: str) -> float | None:
+    """Validate ``kernel``, ``regularizer`` and ``bandwidth`` of a kernel estimator; the
+    bandwidth (None: the median heuristic)."""
+    if not isinstance(est.kernel, str) or est.kernel not in KERNEL_NAMES:
+        valid = "a str among {" + ", ".join(repr(k) for k in KERNEL_NAMES) + "}"
+        raise InvalidParameterError("kernel", owner, valid, est.kernel)
+    if est.regularizer not in REGULARIZERS:
+        valid = "a str among {" + ", ".join(repr(r) for r in REGULARIZERS) + "}"
+        raise InvalidParameterError("regularizer", owner, valid, est.regularizer)
+    bandwidth = est.bandwidth
+    if bandwidth is not None and not (
+        _is_real(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0
+    ):
+        raise InvalidParameterError("bandwidth", owner, "a float > 0 or None", bandwidth)
+    return None if bandwidth is None else float(bandwidth)
+
+
+def _regularization(
+    regularizer: str,
+    lam: float,
+    w: FloatArray,
+    sample_cost: ArrayLike | None,
+    owner: str,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """The diagonal D = λ r of the dual system (K + D) per sample, r = 1/w (``rwr``) or the
+    cost c (``crkr``), and the samples kept in the support (w > 0 and D finite)."""
+    n = w.shape[0]
+    if regularizer == "crkr":
+        if sample_cost is None:
+            raise InvalidParameterError(
+                "sample_cost", f"{owner}.fit", "an array of n costs ≥ 0 for 'crkr'", None
+            )
+        cost = _vector(sample_cost, n, "sample_cost", f"{owner}.fit")
+        if np.any(cost < 0):
+            raise SampleWeightError(
+                f"sample_cost must be ≥ 0; row {int(np.argmax(cost < 0))} is negative."
+            )
+        with np.errstate(over="ignore"):
+            reg = lam * cost  # λ c_t, (n,)
+    else:
+        if sample_cost is not None:
+            raise InvalidParameterError(
+                "sample_cost", f"{owner}.fit", "None for regularizer='rwr'", "an array"
+            )
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            reg = lam / w  # λ / w_t, (n,); w_t = 0: infinite
+        if lam == 0.0:
+            reg = np.zeros(n)
+    keep = (w > 0) & np.isfinite(reg)  # rows in the support set
+    if not keep.any():
+        raise SampleWeightError(
+            f"No sample has a finite regularization λ/w in {owner}.fit (all weights "
+            "underflow); use larger weights or a smaller lam."
+        )
+    return np.asarray(reg, dtype=np.float64), keep
 
 
 # --- solving ----------------------------------------------------------------------------

@@ -25,6 +25,14 @@ KERNELS: tuple[str, ...] = ("linear", "rbf", "linear+rbf")
 REGULARIZERS: tuple[str, ...] = ("rwr", "crkr")
 METRICS: tuple[str, ...] = ("identity", "inertia", "inverse-inertia")
 ALPHA_MODES: tuple[str, ...] = ("relative", "absolute")
+APPROXES: tuple[str, ...] = ("exact", "nystroem")
+"""How a kernel level is solved: ``exact`` (the n × n dual system, O(n³)) or ``nystroem``
+(a weighted ridge on M Nyström features of the same kernel, O(n M²); ``control()`` then
+evaluates the kernel at M landmarks)."""
+
+DEFAULT_COMPONENTS = 2000
+"""Landmarks M of ``approx="nystroem"`` when ``components`` is not given (at most the
+level's samples)."""
 
 SCALINGS: tuple[str, ...] = ("shared", "whitened", "per-level", "none")
 """How features are scaled before the ridge penalty λ‖θ‖² acts on them.
@@ -129,9 +137,14 @@ class FitSettings:
         rule: selection rule of ``"auto"``, one of :data:`RULES` (default ``"joint"``).
         bandwidth: RBF bandwidth b > 0 in scaled units; None: the median heuristic.
         max_support: kernel levels train on at most this many samples (seeded subsample).
+        approx: ``"exact"`` or ``"nystroem"`` (kernel model only, :data:`APPROXES`).
+        components: Nyström landmarks M ≥ 1 per level, drawn uniformly without replacement
+            from the level's samples with the seed (all of them when M equals their number);
+            None: :data:`DEFAULT_COMPONENTS`, or the level's samples if fewer.
         folds: k ≥ 2 of the k-fold over recorded variants (selection and diagnostics).
         lam_grid, alpha_grid: candidates of ``"auto"`` (None: the defaults).
-        seed: seed of every random choice (support subsample, bandwidth heuristic).
+        seed: seed of every random choice (support subsample, Nyström landmarks, bandwidth
+            heuristic).
     """
 
     model: str = "linear"
@@ -146,6 +159,8 @@ class FitSettings:
     rule: str = "joint"
     bandwidth: float | None = None
     max_support: int | None = None
+    approx: str = "exact"
+    components: int | None = None
     folds: int = 5
     lam_grid: tuple[float, ...] | None = None
     alpha_grid: tuple[float, ...] | None = None
@@ -177,6 +192,25 @@ class FitSettings:
         ms = self.max_support
         if ms is not None and not (_is_int(ms) and int(ms) >= 1):
             raise InvalidParameterError("max_support", _OWNER, "an integer ≥ 1 or None", ms)
+        _choice("approx", self.approx, APPROXES)
+        nc = self.components
+        if nc is not None and not (_is_int(nc) and int(nc) >= 1):
+            raise InvalidParameterError("components", _OWNER, "an integer ≥ 1 or None", nc)
+        if self.approx == "nystroem" and self.model != "kernel":
+            raise InvalidParameterError(
+                "approx",
+                _OWNER,
+                "'exact' for model='linear' (Nyström approximates a kernel: use "
+                "model='kernel', --model kernel)",
+                self.approx,
+            )
+        if nc is not None and self.approx != "nystroem":
+            raise InvalidParameterError(
+                "components",
+                _OWNER,
+                "None unless approx='nystroem' (--approx nystroem)",
+                nc,
+            )
         if not (_is_int(self.folds) and int(self.folds) >= 2):
             raise InvalidParameterError("folds", _OWNER, "an integer ≥ 2", self.folds)
         if not (_is_int(self.seed) and int(self.seed) >= 0):
