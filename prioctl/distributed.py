@@ -127,6 +127,23 @@ def _identity(value: T) -> T:
     return value
 
 
+VERSIONED = ("prioctl", "mujoco", "numpy", "pin", "numba")
+"""Packages whose versions decide the episodes' last bits (checked on the workers)."""
+
+
+def package_versions() -> dict[str, str]:
+    """The installed versions of :data:`VERSIONED` (run on each worker, and here)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
 class DaskExecutor:
     """An :class:`~prioctl.evaluation.Executor` on a Dask cluster: one Dask task per item,
     results in item order, progress as they finish.
@@ -155,6 +172,7 @@ class DaskExecutor:
         self.retries = retries
         self.progress = progress
         self._shared: OrderedDict[str, Any] = OrderedDict()  # content key → its future
+        self._checked: set[str] = set()  # workers whose versions were compared
 
     def __repr__(self) -> str:
         return f"DaskExecutor({self.address}, retries={self.retries})"
@@ -172,6 +190,7 @@ class DaskExecutor:
     ) -> list[R]:
         """``[fn(it) for it in items]``, on the cluster's workers."""
         d = require_distributed("DaskExecutor")
+        self.check_versions()
         tick = _ticks(self.progress, progress)
         name = getattr(fn, "__name__", "task")
         token = uuid.uuid4().hex
@@ -214,19 +233,47 @@ class DaskExecutor:
                 self.client.cancel(futures)
         return out
 
+    def check_versions(self) -> dict[str, dict[str, str]]:
+        """Warn (once per worker) when a worker runs other versions of :data:`VERSIONED`
+        than this machine: its episodes could differ from ``--jobs 1`` in the last bits,
+        which a bouncing ball turns into other hits.  Returns the differing workers'
+        versions."""
+        import warnings
+
+        here = package_versions()
+        try:
+            there = self.client.run(package_versions, on_error="return")
+        except Exception:  # a cluster that cannot answer now: the episodes will tell
+            return {}
+        new = {w: v for w, v in there.items() if w not in self._checked and isinstance(v, dict)}
+        self._checked.update(new)
+        odd = {w: v for w, v in new.items() if v != here}
+        if odd:
+            w, v = next(iter(odd.items()))
+            diff = ", ".join(
+                f"{k} {v.get(k)} (here {here[k]})" for k in here if v.get(k) != here[k]
+            )
+            warnings.warn(
+                f"{len(odd)} Dask worker(s) run other versions than this machine ({w}: {diff}); "
+                "their episodes may differ from --jobs 1",
+                UserWarning,
+                stacklevel=3,
+            )
+        return odd
+
     def _share(self, key: str, value: Any) -> Any:
         """The future of the shared part ``value`` under its content ``key``, on every
         worker (submitted and copied the first time; the cached one afterwards)."""
         fut = self._shared.get(key)
-        if fut is not None and fut.status not in ("error", "cancelled", "lost"):
-            self._shared.move_to_end(key)
-            return fut
-        fut = self.client.submit(_identity, value, key=key, pure=False)
+        if fut is None or fut.status in ("error", "cancelled", "lost"):
+            fut = self.client.submit(_identity, value, key=key, pure=False)
+            self._shared[key] = fut
+            while len(self._shared) > SHARED_KEPT:
+                self._shared.popitem(last=False)  # the dropped future releases the key
+        self._shared.move_to_end(key)
         # every worker holds a copy before the tasks are placed (replicate waits for the
-        # key first): the scheduler places a task on the workers that hold its inputs, so
-        # one copy would keep them all there
+        # key first, and copies only where it is missing: workers that joined since, or
+        # whose copy Dask's memory manager dropped): the scheduler places a task on the
+        # workers that hold its inputs, so one copy would keep the tasks there
         self.client.replicate([fut])
-        self._shared[key] = fut
-        while len(self._shared) > SHARED_KEPT:
-            self._shared.popitem(last=False)  # the dropped future releases the key
         return fut
