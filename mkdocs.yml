@@ -56,6 +56,7 @@ nav:
   - Ordering search and Table I: search.md
   - The study behind the defaults: study.md
   - Pictures of episodes: render.md
+  - Evaluation on a cluster: cluster.md
   - File formats: formats.md
   - Benchmarks: benchmarks.md
   - Reference:
