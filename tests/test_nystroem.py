@@ -298,3 +298,72 @@ def test_cli_fits_a_nystroem_law(demos: Path, tmp_path: Path) -> None:
     assert "Nystroem M = 100, 100, 100" in res.output
     law = load_law(out)
     assert all(lv.support.shape[0] == 100 for lv in law.levels)
+
+
+# --- the fused one-state path of kernel laws ------------------------------------------------
+
+
+@pytest.mark.parametrize("kernels", [("rbf", "linear+rbf", "linear"), ("linear+rbf",) * 3])
+@pytest.mark.parametrize("whitened", [False, True])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_control_equals_the_float64_batch_path_for_mixed_kernel_levels(
+    kernels: tuple[str, ...], whitened: bool, dtype: type
+) -> None:
+    """control() fuses the RBF parts of every kernel level and folds the linear parts
+    into Θ; control_batch evaluates each level whole in float64 (the reference)."""
+    from prioctl.laws.law import Level, PrioritizedLaw
+
+    dims, nv = {"a": 1, "b": 2, "c": 3}, 4
+    rng = np.random.default_rng(11)
+    levels = []
+    for (name, m), kern in zip(dims.items(), kernels, strict=True):
+        d = m + 2 * nv + 1
+        mean, scale = rng.normal(size=d), rng.uniform(0.3, 2.0, size=d)
+        white = None
+        if whitened:
+            Q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+            white = Q * rng.uniform(0.5, 1.5, size=d)
+        levels.append(
+            Level(
+                name,
+                (name,),
+                (m,),
+                mean,
+                scale,
+                support=rng.normal(size=(40 + 10 * m, d)),
+                dual_coef=rng.normal(size=(40 + 10 * m, nv)),
+                kernel=kern,
+                bandwidth=float(rng.uniform(1.0, 3.0)),
+                whitening=white,
+            )
+        )
+    levels.append(  # a linear level beside them
+        Level(
+            "d",
+            ("a",),
+            (1,),
+            np.zeros(2 * nv + 2),
+            np.ones(2 * nv + 2),
+            theta=rng.normal(size=(2 * nv + 2, nv)),
+        )
+    )
+    law = PrioritizedLaw(
+        order=("a", "b", "c", "d"),
+        primitives=dims,
+        levels=levels,
+        q0=rng.normal(size=nv),
+        kp=np.full(nv, 25.0),
+        kd=np.full(nv, 10.0),
+        robot_sha256="0" * 64,
+        kernel_dtype=dtype,
+    )
+    T = 25
+    Q = rng.normal(size=(T, nv))
+    QD = rng.normal(size=(T, nv))
+    XDD = {k: rng.normal(size=(T, m)) for k, m in dims.items()}
+    XDD["a"][0] *= 1e3  # far outside the data: nothing overflows
+    ref = law.control_batch(Q, QD, XDD)
+    one = np.array([law.control(Q[i], QD[i], {k: v[i] for k, v in XDD.items()}) for i in range(T)])
+    tol = 1e-5 if dtype is np.float32 else 1e-12
+    assert np.all(np.isfinite(one))
+    np.testing.assert_allclose(one, ref, rtol=0, atol=tol * np.abs(ref).max())

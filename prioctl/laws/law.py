@@ -10,7 +10,6 @@ controller without MuJoCo, Pinocchio, scikit-learn or numba.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -129,77 +128,93 @@ def kernel_matrix(name: str, bandwidth: float, x: FloatArray, y: FloatArray) -> 
     raise UnknownNameError("kernel", name, KERNELS)
 
 
-@dataclass(frozen=True)
 class _KernelPlan:
-    """A kernel level rearranged for one-state evaluation (``control``).
+    """The RBF parts of every kernel level, fused for one-state evaluation (``control``).
 
-    With z the standardized features, s_i the support points and α_i the dual coefficients:
-    the linear part Σ_i (s_i·z) α_i = zᵀ(Sᵀα) is one small (d, nv) product, exact; the RBF
-    part Σ_i exp(e_i) α_i with e_i = −‖s_i‖²/2b² + s_i·z/b² − ‖z‖²/2b² ≤ 0 is one
-    matrix-vector product, two shifts and one exp over the n support points, computed in
-    ``kernel_dtype``: float32 by default, which halves the memory read per call (about 2×
-    faster for 15 000 support points, ``benchmarks/bench_control_latency.py``) at a rounding
-    error that grows with the dual coefficients (~1e-6 relative for well-regularized laws,
-    more for a nearly interpolating one at tiny λ: use float64 there); float64 on request.
-    ``control_batch`` always computes in float64.
+    For level l, z_l = ((v[idx_l] − μ_l)/σ_l) R_l is affine in the stacked input v:
+    z_l = v G_l + h_l.  With s_i a support point (or landmark) of level l and b_l its
+    bandwidth, the RBF value is exp(e_i − ‖z_l‖²/2b_l²) with
+
+        e_i = z_l·s_i / b_l² − ‖s_i‖²/2b_l² = (v − v̄)·a_i + c_i,
+        a_i = G_l s_i / b_l²,  c_i = (v̄ G_l + h_l)·s_i / b_l² − ‖s_i‖²/2b_l²,
+
+    v̄ a typical input (the scalers' means), so that v − v̄ is small and the products keep
+    their precision in ``kernel_dtype``.  One matrix-vector product over the support points
+    of every level gives all e_i; ‖z_l‖² comes from one small product v [G_1 … G_L]; then one
+    exp and one product with the stacked dual coefficients give Σ_l Δu_l.  The exponent
+    e_i − ‖z_l‖²/2b_l² = −‖z_l − s_i‖²/2b_l² ≤ 0 is formed before the exp, so nothing
+    overflows far outside the data.  The linear part of ``linear+rbf`` (z Sᵀα, linear in
+    v) is folded into the law's Θ instead.  float32 by default halves the memory read per
+    call (about 2× faster for 15 000 support points, ``benchmarks/bench_control_latency.py``)
+    at a rounding error that grows with the dual coefficients (~1e-6 relative for
+    well-regularized laws, more for a nearly interpolating one at tiny λ: use float64
+    there); ``control_batch`` always computes in float64.
     """
 
-    level: Level
-    index: NDArray[np.intp]
-    linear: FloatArray | None  # (d, nv) Sᵀα
-    augmented: NDArray[Any] | None  # (d + 1, n) [S / b², −‖s_i‖² / 2b²]ᵀ: rows stream
-    dual_t: NDArray[Any] | None  # (nv, n) αᵀ
-    half_inv_b2: float
-
-    @classmethod
-    def build(cls, lev: Level, index: NDArray[np.intp], dtype: np.dtype[Any]) -> _KernelPlan:
-        assert lev.support is not None and lev.dual_coef is not None
-        s, a = lev.support, lev.dual_coef
-        lin = s.T @ a if lev.kernel in ("linear", "linear+rbf") else None
-        if lin is not None and lev.whitening is not None:
-            lin = lev.whitening @ lin  # (z R) Sᵀα = z (R Sᵀα)
-        rbf = lev.kernel in ("rbf", "linear+rbf")
-        inv_b2 = 1.0 / lev.bandwidth**2
-        aug = None
-        if rbf:
-            aug = np.empty((s.shape[1] + 1, s.shape[0]), dtype=dtype)
-            aug[:-1] = (s * inv_b2).T
-            aug[-1] = -0.5 * inv_b2 * np.einsum("ij,ij->i", s, s)
-        return cls(
-            level=lev,
-            index=index,
-            linear=lin,
-            augmented=aug,
-            dual_t=np.ascontiguousarray(a.T, dtype=dtype) if rbf else None,
-            half_inv_b2=0.5 * inv_b2,
-        )
+    def __init__(
+        self,
+        levels: Sequence[tuple[Level, NDArray[np.intp]]],
+        dim: int,
+        dtype: np.dtype[Any],
+    ) -> None:
+        gs, hs, rows, consts, duals, half, counts = [], [], [], [], [], [], []
+        vbar = np.zeros(dim)
+        seen = np.zeros(dim, dtype=bool)
+        maps = []
+        for lev, idx in levels:
+            d = lev.n_features
+            G = np.zeros((dim, d))  # z = v G + h
+            R = lev.whitening if lev.whitening is not None else np.eye(d)
+            np.add.at(G, idx, R / lev.scale[:, None])
+            h = -(lev.mean / lev.scale) @ R
+            maps.append((G, h))
+            fresh = ~seen[idx]
+            vbar[idx[fresh]] = lev.mean[fresh]
+            seen[idx] = True
+        vbar[-1] = 1.0  # the constant input
+        for (lev, _), (G, h) in zip(levels, maps, strict=True):
+            assert lev.support is not None and lev.dual_coef is not None
+            S = lev.support
+            inv_b2 = 1.0 / lev.bandwidth**2
+            zbar = vbar @ G + h
+            rows.append((S @ G.T) * inv_b2)  # a_i, (n_l, dim)
+            consts.append((S @ zbar - 0.5 * np.einsum("ij,ij->i", S, S)) * inv_b2)
+            duals.append(lev.dual_coef)
+            gs.append(G)
+            hs.append(h)
+            half.append(0.5 * inv_b2)
+            counts.append(S.shape[0])
+        self.vbar = vbar
+        # (dim, Σn) and (nv, Σn), C order: row vector × matrix streams them (measured 2.3x
+        # faster than the transposed layouts)
+        self.aug = np.ascontiguousarray(np.concatenate(rows).T, dtype=dtype)
+        self.consts = np.concatenate(consts).astype(dtype)  # (Σn,)
+        self.duals_t = np.ascontiguousarray(np.concatenate(duals).T, dtype=dtype)
+        self.G = np.concatenate(gs, axis=1)  # (dim, ΣD)
+        self.h = np.concatenate(hs)  # (ΣD,)
+        dims = [g.shape[1] for g in gs]
+        self.z_starts = np.cumsum([0, *dims[:-1]]).astype(np.intp)
+        self.half_inv_b2 = np.asarray(half)
+        ends = np.cumsum(counts).tolist()
+        self.segments = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self._dv = np.empty(dim, dtype=dtype)
 
     def offset(self, v: FloatArray) -> FloatArray:
-        """Δu of this level for one stacked input v."""
-        lev = self.level
-        z = (v[self.index] - lev.mean) / lev.scale
-        out: FloatArray = z @ self.linear if self.linear is not None else np.zeros(self._nv())
-        if self.augmented is not None:
-            if lev.whitening is not None:
-                z = z @ lev.whitening
-            assert self.dual_t is not None
-            zt = np.empty(self.augmented.shape[0], dtype=self.augmented.dtype)
-            zt[:-1] = z
-            zt[-1] = 1.0
-            e = zt @ self.augmented  # s_i·z/b² − ‖s_i‖²/2b², (n,)
-            zz = self.half_inv_b2 * float(z @ z)
-            if zz < 30.0:  # exp(e − zz) = exp(e) exp(−zz): e ≤ zz stays far from overflow
-                np.exp(e, out=e)
-                out = out + math.exp(-zz) * (self.dual_t @ e)
-            else:  # far outside the data: subtract first
-                e -= zz
-                np.exp(e, out=e)
-                out = out + self.dual_t @ e
+        """Σ_l Δu_l of the RBF parts for one stacked input v."""
+        z = v @ self.G
+        z += self.h
+        z *= z
+        zz = np.add.reduceat(z, self.z_starts)  # ‖z_l‖² per level
+        zz *= self.half_inv_b2
+        dv = self._dv
+        np.subtract(v, self.vbar, out=dv, casting="same_kind")
+        e = dv @ self.aug
+        e += self.consts
+        for seg, zl in zip(self.segments, zz.tolist(), strict=True):
+            e[seg] -= zl  # −‖z_l − s_i‖²/2b_l² ≤ 0
+        np.exp(e, out=e)
+        out: FloatArray = (self.duals_t @ e).astype(np.float64)
         return out
-
-    def _nv(self) -> int:
-        assert self.level.dual_coef is not None
-        return int(self.level.dual_coef.shape[1])
 
 
 class PrioritizedLaw:
@@ -252,8 +267,10 @@ class PrioritizedLaw:
         """Fold scalers, linear levels and u₀ into one matrix Θ over v = [ẍ_all, q̇, q, 1].
 
         For a linear level, Δu = ((φ − μ)/σ) θ = φ (θ/σ) − (μ/σ) θ, and φ is a selection of v;
-        u₀ = −K_D q̇ − K_P q + K_P q₀ is linear in v as well.  Kernel levels keep their own
-        path: they get their raw features gathered from v by index.
+        u₀ = −K_D q̇ − K_P q + K_P q₀ is linear in v as well, and so is the linear part
+        z Sᵀα of a ``linear`` or ``linear+rbf`` kernel level (θ = R Sᵀα on φ_std).  The RBF
+        parts of kernel levels are fused into one :class:`_KernelPlan`.  ``control_batch``
+        (the float64 reference) uses Θ without the kernel levels and evaluates them whole.
         """
         m, nv = self._m, self.nv
         dim = m + 2 * nv + 1
@@ -261,18 +278,33 @@ class PrioritizedLaw:
         theta[m : m + nv] = -np.diag(self.kd)
         theta[m + nv : m + 2 * nv] = -np.diag(self.kp)
         theta[-1] = self.kp * self.q0
-        kernel_levels = []
+        theta_batch = theta.copy()
+        rbf_levels, kernel_levels = [], []
+
+        def fold(into: FloatArray, lev: Level, idx: NDArray[np.intp], lin: FloatArray) -> None:
+            np.add.at(into, idx, lin / lev.scale[:, None])
+            into[-1] += -(lev.mean / lev.scale) @ lin
+
         for lev in self.levels:
             idx = self._feature_index(lev)
             if lev.theta is not None:
-                t_raw = lev.theta / lev.scale[:, None]
-                bias = -(lev.mean / lev.scale) @ lev.theta
-                np.add.at(theta, idx, t_raw)
-                theta[-1] += bias
-            else:
-                kernel_levels.append(_KernelPlan.build(lev, idx, self.kernel_dtype))
+                fold(theta, lev, idx, lev.theta)
+                fold(theta_batch, lev, idx, lev.theta)
+                continue
+            assert lev.support is not None and lev.dual_coef is not None
+            kernel_levels.append((lev, idx))
+            if lev.kernel in ("linear", "linear+rbf"):
+                # Σ_i (s_i·z) α_i = z (Sᵀα) with z = φ_std R: θ = R Sᵀα on φ_std
+                lin = lev.support.T @ lev.dual_coef
+                if lev.whitening is not None:
+                    lin = lev.whitening @ lin
+                fold(theta, lev, idx, lin)
+            if lev.kernel in ("rbf", "linear+rbf"):
+                rbf_levels.append((lev, idx))
         self._theta = theta
-        self._kernel_levels = kernel_levels
+        self._rbf = _KernelPlan(rbf_levels, dim, self.kernel_dtype) if rbf_levels else None
+        self._theta_batch = theta_batch
+        self._kernel_batch = kernel_levels
         self._v = np.empty(dim)
         self._v[-1] = 1.0
 
@@ -322,8 +354,8 @@ class PrioritizedLaw:
         """
         v = self._stack_input(xdd, qd, q)
         u: FloatArray = v @ self._theta
-        for plan in self._kernel_levels:
-            u += plan.offset(v)
+        if self._rbf is not None:
+            u += self._rbf.offset(v)
         return u
 
     def control_vector(self, q: FloatArray, qd: FloatArray, xdd: FloatArray) -> FloatArray:
@@ -339,8 +371,8 @@ class PrioritizedLaw:
         v[m : m + nv] = qd
         v[m + nv : m + 2 * nv] = q
         u: FloatArray = v @ self._theta
-        for plan in self._kernel_levels:
-            u += plan.offset(v)
+        if self._rbf is not None:
+            u += self._rbf.offset(v)
         return u
 
     def control_batch(self, Q: Any, QD: Any, XDD: Mapping[str, Any]) -> FloatArray:
@@ -361,9 +393,9 @@ class PrioritizedLaw:
                 raise ShapeMismatchError(f"XDD[{name!r}]", (T, d), a.shape)
             cols.append(a)
         V = np.concatenate([*cols, QD, Q, np.ones((T, 1))], axis=1)
-        U: FloatArray = V @ self._theta
-        for plan in self._kernel_levels:
-            U += plan.level.offset_batch(V[:, plan.index])
+        U: FloatArray = V @ self._theta_batch
+        for lev, idx in self._kernel_batch:
+            U += lev.offset_batch(V[:, idx])
         return U
 
     def nullspace(self, Q: FloatArray, QD: FloatArray) -> FloatArray:

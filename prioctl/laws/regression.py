@@ -39,6 +39,7 @@ from prioctl.errors import InvalidParameterError, PrioctlError
 from prioctl.laws.cholesky import (
     NotPositiveDefiniteError,
     NumericalWarning,
+    blas_single_thread,
     check_memory,
     cho_factor_inplace,
     cho_solve_inplace,
@@ -355,11 +356,15 @@ class NystroemKernelRidge(WeightedKernelRidge):
         _check_nystroem_memory(m, S.shape[1], U.shape[1], owner)
         kern = Kernel(self.kernel, bw)
         L = np.ascontiguousarray(S[lm])  # (M, d)
-        P = _nystroem_projection(kern, L)  # (M, r)
-        A, B = _nystroem_normal(kern, S, L, P, omega, U)  # FᵀΩF (r, r), FᵀΩU (r, k)
-        A.flat[:: A.shape[0] + 1] += lam
-        coef = _sym_solve(A, B, lam)  # w (r, k)
-        self.dual_coef_ = P @ coef  # β (M, k)
+        # every factorization on one thread: OpenBLAS's threads were 10x slower with the
+        # other core busy (eigh of 500 x 500: 1.0 s against 0.1 s), and unsafe at large
+        # orders (prioctl.laws.cholesky); the O(n M²) part runs on our own threads
+        with blas_single_thread():
+            P = _nystroem_projection(kern, L)  # (M, r)
+            A, B = _nystroem_normal(kern, S, L, P, omega, U)  # FᵀΩF (r, r), FᵀΩU (r, k)
+            A.flat[:: A.shape[0] + 1] += lam
+            coef = _sym_solve(A, B, lam)  # w (r, k)
+            self.dual_coef_ = P @ coef  # β (M, k)
         self.support_ = L
         self.support_indices_ = idx[lm]
         self.projection_ = P
@@ -429,7 +434,7 @@ def _nystroem_normal(
     """FᵀΩF (r, r) and FᵀΩU (r, k) for F = k(S, L) P, over blocks of rows of S."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from prioctl.laws.cholesky import blas_single_thread, default_workers
+    from prioctl.laws.cholesky import default_workers
 
     n = S.shape[0]
     r, k = P.shape[1], U.shape[1]
@@ -447,7 +452,7 @@ def _nystroem_normal(
             B += G.T @ (U[sl] * sw)
         return A, B
 
-    with blas_single_thread():
+    with blas_single_thread():  # one thread per stream
         if default_workers() > 1 and len(starts) > 1:
             with ThreadPoolExecutor(max_workers=NYSTROEM_STREAMS) as pool:
                 parts = list(pool.map(stream, range(NYSTROEM_STREAMS)))
