@@ -5,6 +5,7 @@ the extra and on an unreachable address."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -75,15 +76,27 @@ def laws(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
+@contextlib.contextmanager
+def local_client(**cluster: Any) -> Iterator[Any]:
+    """A client of a LocalCluster; this process's environment as it was afterwards (Dask's
+    nannies set OMP/MKL/OPENBLAS_NUM_THREADS=1 in it, which later child processes of the
+    test session would inherit)."""
+    env = dict(os.environ)
+    try:
+        with (
+            distributed.LocalCluster(dashboard_address=":0", **cluster) as lc,
+            distributed.Client(lc, set_as_default=False) as c,
+        ):
+            yield c
+    finally:
+        os.environ.clear()
+        os.environ.update(env)
+
+
 @pytest.fixture(scope="module")
 def client() -> Iterator[Any]:
     """2 single-threaded worker processes (with nannies, which restart a killed one)."""
-    with (
-        distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-        ) as cluster,
-        distributed.Client(cluster, set_as_default=False) as c,
-    ):
+    with local_client(n_workers=2, threads_per_worker=1, processes=True) as c:
         yield c
 
 
@@ -166,12 +179,7 @@ def test_the_workers_play_the_laws_bytes_not_its_file(
 def test_a_worker_with_two_threads_plays_jobs_1_bit_for_bit(laws: dict[str, Path]) -> None:
     """Threads of one process: each has its own episode machinery (MuJoCo data)."""
     serial = evaluate(laws["single"], episodes=4, seed=2, cap=4, progress=False)
-    with (
-        distributed.LocalCluster(
-            n_workers=1, threads_per_worker=2, processes=False, dashboard_address=":0"
-        ) as cluster,
-        distributed.Client(cluster, set_as_default=False) as c,
-    ):
+    with local_client(n_workers=1, threads_per_worker=2, processes=False) as c:
         threaded = evaluate(laws["single"], episodes=4, seed=2, cap=4, executor=DaskExecutor(c))
         # an error on a worker reaches the caller as itself, once the retries are spent
         with pytest.raises(ZeroDivisionError):
