@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
@@ -43,7 +44,7 @@ def dask_executor(
 ) -> Iterator[Any | None]:
     """A :class:`prioctl.distributed.DaskExecutor` on ``scheduler`` for the ``with`` block
     (its client closed at the end), or None without a scheduler.  Warns in one line when
-    ``--jobs`` was also given (it is ignored)."""
+    ``--jobs`` was also given (it is ignored); on a terminal, says what it reached."""
     if not scheduler:
         yield None
         return
@@ -61,7 +62,7 @@ def dask_executor(
             err=True,
         )
     with connect(scheduler, timeout=timeout) as client:
-        if not quiet:
+        if not quiet and sys.stderr.isatty():  # as the progress bar
             click.echo(_cluster_line(client, scheduler), err=True)
         yield DaskExecutor(client)
 

@@ -199,7 +199,10 @@ def test_eval_and_search_with_scheduler_equal_jobs_1(laws: dict[str, Path], clie
     remote = run(cli, [*base, "--jobs", "2"], env={"DASK_SCHEDULER_ADDRESS": addr})
     assert local.exit_code == 0 and remote.exit_code == 0, remote.output
     assert json.loads(local.stdout) == json.loads(remote.stdout)
-    assert "--jobs 2 ignored" in remote.stderr and f"Dask cluster at {addr}" in remote.stderr
+    assert (
+        remote.stderr.strip()
+        == f"warning: --jobs 2 ignored: the episodes run on the Dask cluster at {addr}"
+    )
     args = ["search", str(laws["demos"]), "--strategy", "screened", "--top", "2", "--lam",
             "1", "--folds", "2", "--episodes", "2", "--cap", "3", "--json", "--quiet"]  # fmt: skip
     with warnings.catch_warnings():
