@@ -409,7 +409,9 @@ def search(
         jobs: worker processes of the evaluation (one pool for the whole search).
         top: ``screened``: how many of the best-ranked orders to evaluate (default 3).
         force: allow ``exhaustive`` above :data:`EXHAUSTIVE_LIMIT` primitives.
-        executor: a custom :class:`~prioctl.evaluation.Executor` (``jobs`` is then ignored).
+        executor: a custom :class:`~prioctl.evaluation.Executor` (``jobs`` is then ignored),
+            e.g. a :class:`~prioctl.distributed.DaskExecutor`: each order's law then travels
+            once per worker.
         progress: a progress bar over the orders (default: when stderr is a terminal).
     """
     from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
