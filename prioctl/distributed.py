@@ -195,6 +195,7 @@ class DaskExecutor:
         name = getattr(fn, "__name__", "task")
         token = uuid.uuid4().hex
         futures = []
+        refs: dict[str, Any] = {}  # this map's shared parts: each placed once
         for k, it in enumerate(items):
             split = getattr(it, "split_shared", None)
             parts = split() if callable(split) else None
@@ -203,7 +204,9 @@ class DaskExecutor:
                 fut = self.client.submit(fn, it, key=key, retries=self.retries, pure=False)
             else:
                 light, shared_key, value = parts
-                ref = self._share(shared_key, value)
+                ref = refs.get(shared_key)
+                if ref is None:
+                    ref = refs[shared_key] = self._share(shared_key, value)
                 fut = self.client.submit(
                     _joined, fn, light, ref, key=key, retries=self.retries, pure=False
                 )
