@@ -20,10 +20,17 @@ identical, bit for bit.
 Goals: Dask ≥ 0.8× the episodes per second of ``--jobs 2`` (the overhead of the distributed
 engine) and ≥ 1.6× those of ``--jobs 1``.
 
-``--part nystroem``: not yet (the Nyström kernel levels of issue 11 part 2).
+``--part nystroem``: Nyström kernel levels against the exact kernel law
+(``benchmarks/_scale_nystroem.py`` says what is measured): fit time, held-out task-space
+error and closed-loop hits at ``--n`` samples per level with M = ``--components``; a fit at
+``--big`` samples per level (peak RSS); ``control()`` latency; the bouncing loop's speed.
+Goals: fit ≤ 0.1× the exact fit's time, held-out error within 5 %, hits inside the exact
+law's 95 % interval; the big fit under 4 GiB; ``control()`` ≤ 40 µs median and ≤ 200 µs p99
+at M = 2000; the loop ≥ 15× real time on one core.
 
     python benchmarks/bench_scale.py [--part dask|nystroem|all] [--episodes 16] [--cap 20]
-        [--repeats 3] [--seconds 10]
+        [--repeats 3] [--seconds 10] [--n 20000] [--components 2000] [--lam 10]
+        [--big 100000] [--ny-episodes 20] [--ny-cap 30] [--level harsh]
 """
 
 from __future__ import annotations
@@ -148,9 +155,26 @@ def bench_dask(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def bench_nystroem(args: argparse.Namespace) -> dict[str, Any]:
-    """The Nyström part (issue 11 part 2): not written yet."""
-    print("nystroem: not yet (issue 11 part 2 adds it to this file)")
-    return {}
+    """The Nyström part (issue 11 part 2): ``benchmarks/_scale_nystroem.py``."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _scale_nystroem import bench_nystroem as run
+
+    ns = argparse.Namespace(
+        n=args.n,
+        components=args.components,
+        lam=args.lam,
+        folds=args.folds,
+        episodes=args.ny_episodes,
+        cap=args.ny_cap,
+        level=args.level,
+        jobs=args.jobs,
+        seed=args.seed,
+        calls=args.calls,
+        loop_episodes=args.loop_episodes,
+        big=args.big,
+    )
+    result: dict[str, Any] = run(ns)
+    return result
 
 
 def main() -> None:
@@ -161,6 +185,18 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=10.0, help="recording per primitive [s]")
     ap.add_argument("--seed", type=int, default=0, help="seed of the episodes")
+    ny = ap.add_argument_group("nystroem")
+    ny.add_argument("--n", type=int, default=20000, help="samples per level, exact vs Nystroem")
+    ny.add_argument("--components", type=int, default=2000, help="Nystroem landmarks M")
+    ny.add_argument("--lam", type=float, default=10.0, help="lambda of both kernel laws")
+    ny.add_argument("--folds", type=int, default=2, help="held-out folds of both fits")
+    ny.add_argument("--ny-episodes", type=int, default=20, help="closed-loop episodes")
+    ny.add_argument("--ny-cap", type=int, default=30, help="hits per episode at most")
+    ny.add_argument("--level", default="harsh", help="level of the closed-loop episodes")
+    ny.add_argument("--jobs", type=int, default=2, help="worker processes of the evaluations")
+    ny.add_argument("--calls", type=int, default=20000, help="control() calls timed")
+    ny.add_argument("--loop-episodes", type=int, default=3, help="episodes of the loop speed")
+    ny.add_argument("--big", type=int, default=100000, help="samples per level of the big fit")
     args = ap.parse_args()
     if args.part in ("dask", "all"):
         bench_dask(args)

@@ -269,9 +269,12 @@ class NystroemKernelRidge(WeightedKernelRidge):
     landmarks spanning the features, the law equals :class:`WeightedRidge`'s.
 
     Args:
-        kernel, bandwidth, lam, regularizer: as :class:`WeightedKernelRidge` (the median
-            heuristic runs on every sample of weight > 0, as the exact fit's does, so both
-            use the same bandwidth on the same data).
+        kernel: as :class:`WeightedKernelRidge`.
+        bandwidth: as :class:`WeightedKernelRidge` (the median heuristic runs on every
+            sample of weight > 0, as the exact fit's does, so both use the same bandwidth on
+            the same data).
+        lam: as :class:`WeightedKernelRidge`.
+        regularizer: as :class:`WeightedKernelRidge`.
         n_components: M ≥ 1 landmarks; more than the samples of weight > 0 is clipped to
             them (``n_components_`` is the number used).
         random_state: seed or generator of the landmark choice and the median heuristic's
