@@ -184,20 +184,26 @@ class _KernelPlan:
             hs.append(h)
             half.append(0.5 * inv_b2)
             counts.append(S.shape[0])
+        vbar[-1] = 0.0  # so that (v − v̄)[-1] = 1 carries the constants c_i
         self.vbar = vbar
-        # (dim, Σn) and (nv, Σn), C order: row vector × matrix streams them (measured 2.3x
-        # faster than the transposed layouts)
-        self.aug = np.ascontiguousarray(np.concatenate(rows).T, dtype=dtype)
-        self.consts = np.concatenate(consts).astype(dtype)  # (Σn,)
-        self.duals_t = np.ascontiguousarray(np.concatenate(duals).T, dtype=dtype)
+        # one (dim + L, Σn) matrix, C order (a row vector times it streams it: 2.3x faster
+        # than the transposed layout): rows a_i over v − v̄, the constants c_i on the row of
+        # the constant input, and −1 on row dim + l for level l's columns, so that
+        # [v − v̄, ‖z_1‖²/2b_1², …] @ aug = e_i − ‖z_l‖²/2b_l² in one product
+        n_levels = len(counts)
+        a = np.concatenate(rows).T  # (dim, Σn)
+        a[-1] = np.concatenate(consts)  # the true v − v̄ is 0 there: its a_i drop out
+        ind = np.zeros((n_levels, a.shape[1]))
+        ind[np.repeat(np.arange(n_levels), counts), np.arange(a.shape[1])] = -1.0
+        self.aug = np.ascontiguousarray(np.concatenate([a, ind]), dtype=dtype)
+        self.duals_t = np.ascontiguousarray(np.concatenate(duals).T, dtype=dtype)  # (nv, Σn)
         self.G = np.concatenate(gs, axis=1)  # (dim, ΣD)
         self.h = np.concatenate(hs)  # (ΣD,)
         dims = [g.shape[1] for g in gs]
         self.z_starts = np.cumsum([0, *dims[:-1]]).astype(np.intp)
         self.half_inv_b2 = np.asarray(half)
-        ends = np.cumsum(counts).tolist()
-        self.segments = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
-        self._dv = np.empty(dim, dtype=dtype)
+        self._dim = dim
+        self._x = np.empty(dim + n_levels, dtype=dtype)
 
     def offset(self, v: FloatArray) -> FloatArray:
         """Σ_l Δu_l of the RBF parts for one stacked input v."""
@@ -205,15 +211,12 @@ class _KernelPlan:
         z += self.h
         z *= z
         zz = np.add.reduceat(z, self.z_starts)  # ‖z_l‖² per level
-        zz *= self.half_inv_b2
-        dv = self._dv
-        np.subtract(v, self.vbar, out=dv, casting="same_kind")
-        e = dv @ self.aug
-        e += self.consts
-        for seg, zl in zip(self.segments, zz.tolist(), strict=True):
-            e[seg] -= zl  # −‖z_l − s_i‖²/2b_l² ≤ 0
+        x = self._x
+        np.subtract(v, self.vbar, out=x[: self._dim], casting="same_kind")
+        np.multiply(zz, self.half_inv_b2, out=x[self._dim :], casting="same_kind")
+        e = x @ self.aug  # −‖z_l − s_i‖²/2b_l² ≤ 0 for every support point i
         np.exp(e, out=e)
-        out: FloatArray = (self.duals_t @ e).astype(np.float64)
+        out: FloatArray = self.duals_t @ e
         return out
 
 
