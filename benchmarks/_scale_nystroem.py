@@ -18,7 +18,9 @@ latency and the bouncing loop with a Nyström law.
    support points): median and p99 over ``--calls`` calls (goal for M = 2000: ≤ 40 µs
    median, ≤ 200 µs p99).
 4. The bouncing loop with the Nyström law on one core: simulated seconds per wall second
-   (goal ≥ 15×), beside raw MuJoCo stepping of the same scene for the same simulated time.
+   (goal ≥ 15×), beside raw MuJoCo stepping of the same scene for the same simulated time
+   and the loop with a linear law (the single model, the cheapest controller) in the same
+   run.
 """
 
 from __future__ import annotations
@@ -75,20 +77,24 @@ def _fit(demos: Path, args: Any, **kw: Any) -> tuple[Any, float]:
     return law, time.perf_counter() - t0
 
 
+def _timed_calls(fn: Any, calls: int) -> np.ndarray:
+    for _ in range(200):
+        fn()
+    out = np.empty(calls)
+    clock = time.perf_counter_ns
+    for i in range(calls):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out / 1e3  # [us]
+
+
 def _latency(law: Any, calls: int) -> np.ndarray:
     rng = np.random.default_rng(0)
     q, qd = 0.2 * rng.normal(size=law.nv) + law.q0, rng.normal(size=law.nv)
     xdd = rng.normal(size=sum(law.primitives.values()))
     fn = law.control_vector
-    for _ in range(200):
-        fn(q, qd, xdd)
-    out = np.empty(calls)
-    clock = time.perf_counter_ns
-    for i in range(calls):
-        t0 = clock()
-        fn(q, qd, xdd)
-        out[i] = clock() - t0
-    return out / 1e3
+    return _timed_calls(lambda: fn(q, qd, xdd), calls)
 
 
 def _loop_speed(law_path: Path, episodes: int, cap: int) -> tuple[float, float, list[int]]:
@@ -175,6 +181,23 @@ def bench_nystroem(args: Any) -> dict[str, Any]:
         with blas_single_thread():  # a control loop's BLAS: one thread
             lat_ny = _latency(ny, args.calls)
             lat_ex = _latency(exact, max(2000, args.calls // 10))
+            # anchor: the arithmetic floor of the fused RBF path in bare NumPy, one product
+            # of the same shape, one exp and one product with the duals (float32)
+            rbf = ny._rbf
+            x = np.zeros(rbf.aug.shape[0], dtype=rbf.aug.dtype)
+            aug, dual_t = rbf.aug, rbf.duals_t
+
+            def floor() -> None:
+                e = x @ aug
+                np.exp(e, out=e)
+                dual_t @ e
+
+            lat_floor = _timed_calls(floor, args.calls)
+        print(
+            f"  anchor (bare NumPy: x @ aug, exp, duals @ e over the {aug.shape[1]} landmarks): "
+            f"median {np.median(lat_floor):.1f} us; control() / anchor "
+            f"{np.median(lat_ny) / np.median(lat_floor):.2f}"
+        )
         print(
             f"control(): Nystroem 3 x {m} landmarks median {np.median(lat_ny):.1f} us, p99 "
             f"{np.percentile(lat_ny, 99):.1f} us (goal <= 40 / <= 200 us); exact 3 x "
@@ -185,15 +208,25 @@ def bench_nystroem(args: Any) -> dict[str, Any]:
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         if cpus:
             os.sched_setaffinity(0, {min(cpus)})
+        from prioctl.laws.fit import fit_law
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            p_lin = fit_law(demos, single=True, lam=1e-6, folds=args.folds, progress=False).save(
+                Path(tmp) / "linear.h5"
+            )
         try:
             with blas_single_thread():
                 speed, raw, hits = _loop_speed(p_ny, args.loop_episodes, args.cap)
+                lin_speed, lin_raw, _ = _loop_speed(p_lin, args.loop_episodes, args.cap)
         finally:
             if cpus:
                 os.sched_setaffinity(0, cpus)
         print(
             f"bouncing loop with the Nystroem law, one core: {speed:.1f}x real time (goal >= "
-            f"15x); raw MuJoCo {raw:.1f}x; ratio {speed / raw:.3f}; hits {hits}"
+            f"15x); raw MuJoCo {raw:.1f}x, ratio {speed / raw:.3f}; hits {hits}; anchor: the "
+            f"linear single model's loop {lin_speed:.1f}x (raw {lin_raw:.1f}x), Nystroem / "
+            f"linear {speed / lin_speed:.2f}"
         )
         out.update(
             n=args.n,
@@ -210,6 +243,7 @@ def bench_nystroem(args: Any) -> dict[str, Any]:
             control_exact_us=[float(np.median(lat_ex)), float(np.percentile(lat_ex, 99))],
             loop_real_time=speed,
             loop_raw_mujoco=raw,
+            loop_linear_law=lin_speed,
         )
         del exact, ny, evs
         if args.big:
