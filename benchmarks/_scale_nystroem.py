@@ -12,7 +12,7 @@ latency and the bouncing loop with a Nyström law.
    episodes (``--episodes`` at ``--level``, cap ``--cap``; goal: Nyström's mean inside the
    exact law's 95 % interval).
 2. ``--big`` samples per primitive (default 10⁵), M = ``--components``, in a subprocess:
-   the fit must finish and its peak RSS (the child's ``ru_maxrss``: recording loaded,
+   the fit must finish and its peak RSS (the child's ``VmHWM``: recording loaded,
    kinematics, every fold) stay under 4 GiB.
 3. ``control()`` of the Nyström law (3 levels × M landmarks) and of the exact law (3 × n
    support points): median and p99 over ``--calls`` calls (goal for M = 2000: ≤ 40 µs
@@ -42,6 +42,20 @@ _GIB = 2.0**30
 _BIG_FIT = r"""
 import json, resource, sys, time, warnings
 warnings.simplefilter("ignore")
+
+
+def hwm_kib():
+    # this process's own peak RSS: VmHWM of its memory map (ru_maxrss would also count the
+    # parent's peak, which Linux carries over at exec: 3.5 GiB of an exact fit, measured)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
 from prioctl.laws.fit import fit_law
 demos, m, lam, folds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 t0 = time.perf_counter()
@@ -54,7 +68,7 @@ print(json.dumps({
     "components": [lv.info["components"] for lv in law.levels],
     "rank": [lv.info["nystroem_rank"] for lv in law.levels],
     "task_error": law.meta["diagnostics"].mean if law.meta["diagnostics"] else None,
-    "maxrss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+    "maxrss_kib": hwm_kib(),
 }))
 """
 
