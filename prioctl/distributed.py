@@ -110,7 +110,9 @@ def _probe(d: ModuleType, address: str, timeout: float) -> None:
     try:
         asyncio.get_running_loop()
     except RuntimeError:  # no event loop runs in this thread (the usual case)
-        asyncio.run(go())
+        # the whole contact within the timeout: distributed's own timeout covers the TCP
+        # connect only, not the handshake (a port that accepts and never answers hung)
+        asyncio.run(asyncio.wait_for(go(), timeout))
     # else (a notebook's loop): the Client's own connection is the first contact
 
 

@@ -19,7 +19,8 @@ import inspect
 import os
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
@@ -283,17 +284,44 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
     return _CACHE.value
 
 
+_BLAS_LOCK = threading.Lock()
+_BLAS_STATE: list[Any] = [0, None]  # episodes running in this process, the BLAS limiter
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """BLAS on one thread while any episode of this process runs (a process-wide limit,
+    counted so that worker threads do not undo each other's): the products of a large
+    kernel law give other bits on 1 and 2 OpenBLAS threads, and Dask's workers run with 1,
+    so every executor plays on 1."""
+    with _BLAS_LOCK:
+        if _BLAS_STATE[0] == 0:
+            from prioctl.laws.cholesky import _controller
+
+            _BLAS_STATE[1] = _controller().limit(limits=1, user_api="blas")
+        _BLAS_STATE[0] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS_STATE[0] -= 1
+            if _BLAS_STATE[0] == 0:
+                _BLAS_STATE[1].restore_original_limits()
+                _BLAS_STATE[1] = None
+
+
 def run_episode_task(task: EpisodeTask) -> EpisodeResult:
-    """Play one episode (the function the executors map)."""
-    ep, ctrl = _episode_setup(task)
-    result: EpisodeResult = ep.run(
-        ctrl,
-        seed=task.seed,
-        episode=task.episode,
-        cap=task.cap,
-        keep_trajectory=task.keep_trajectory,
-        level=ep.preset.evaluation.level(task.level),
-    )
+    """Play one episode (the function the executors map), with BLAS on one thread."""
+    with _one_blas_thread():
+        ep, ctrl = _episode_setup(task)
+        result: EpisodeResult = ep.run(
+            ctrl,
+            seed=task.seed,
+            episode=task.episode,
+            cap=task.cap,
+            keep_trajectory=task.keep_trajectory,
+            level=ep.preset.evaluation.level(task.level),
+        )
     return result
 
 

@@ -367,3 +367,59 @@ def test_control_equals_the_float64_batch_path_for_mixed_kernel_levels(
     tol = 1e-5 if dtype is np.float32 else 1e-12
     assert np.all(np.isfinite(one))
     np.testing.assert_allclose(one, ref, rtol=0, atol=tol * np.abs(ref).max())
+
+
+def test_nystroem_law_control_matches_its_batch_path_by_default(demos: Path) -> None:
+    """Nyström coefficients cancel (β = P w is large): control() computes them in float64
+    unless float32 is asked for explicitly, so the one-state path the evaluation uses
+    matches the float64 reference."""
+    law = _fit(demos, model="kernel", kernel="rbf", lam=0.01, approx="nystroem", components=150)
+    with load_demos(demos) as d:
+        p = d["move"]
+        Q, QD = np.array(p.q), np.array(p.qd)
+        XDD = {k: np.array(p.xdd[k]) for k in law.primitives}
+    ref = law.control_batch(Q, QD, XDD) - law.nullspace(Q, QD)
+    idx = np.linspace(0, len(Q) - 1, 40).astype(int)
+    one = np.array(
+        [law.control(Q[i], QD[i], {k: v[i] for k, v in XDD.items()}) for i in idx]
+    ) - law.nullspace(Q[idx], QD[idx])
+    assert _rel(one, ref[idx]) < 1e-6
+
+
+def test_single_model_with_every_sample_a_landmark_uses_the_exact_bandwidth(demos: Path) -> None:
+    """The union has more than 2000 samples, where the median heuristic subsamples: the
+    Nyström fit must draw that subsample as the exact fit does."""
+    with load_demos(demos) as d:
+        n = sum(len(d[k].t) for k in d.primitives)
+    assert n > 2000
+    kw = {"model": "kernel", "kernel": "linear+rbf", "lam": 1.0, "single": True}
+    exact = _fit(demos, **kw)
+    ny = _fit(demos, approx="nystroem", components=n, **kw)
+    assert ny.levels[0].bandwidth == exact.levels[0].bandwidth
+    Q, QD, XDD = _states(exact)
+    assert _rel(ny.control_batch(Q, QD, XDD), exact.control_batch(Q, QD, XDD)) < 1e-5
+
+
+def test_crkr_with_every_cost_zero_is_the_unregularized_exact_fit() -> None:
+    X, Y, w, _, Xt = _data(n=120)
+    zero = np.zeros(len(X))
+    exact = WeightedKernelRidge(kernel="rbf", bandwidth=2.0, lam=1.0, regularizer="crkr").fit(
+        X, Y, sample_weight=w, sample_cost=zero
+    )
+    ny = NystroemKernelRidge(
+        kernel="rbf", bandwidth=2.0, lam=1.0, regularizer="crkr", n_components=len(X)
+    ).fit(X, Y, sample_weight=w, sample_cost=zero)
+    assert _rel(ny.predict(Xt), exact.predict(Xt)) < 1e-6
+
+
+def test_a_kernel_level_without_dual_coefficients_is_refused_in_one_line(
+    demos: Path, tmp_path: Path
+) -> None:
+    law = _fit(demos, model="kernel", lam=1.0, approx="nystroem", components=100)
+    path = law.save(tmp_path / "law.h5")
+    with h5py.File(path, "r+") as f:
+        key = next(iter(f["levels"]))
+        del f["levels"][key]["nystroem"]
+        del f["levels"][key]["dual_coef"]
+    with pytest.raises(LawFileError, match=rf"/levels/{key}: a level needs theta"):
+        load_law(path)

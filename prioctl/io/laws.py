@@ -171,7 +171,7 @@ def load_law(
     robot_sha256: str | None = None,
     allow_robot_mismatch: bool = False,
     validate: bool = True,
-    kernel_dtype: Any = np.float32,
+    kernel_dtype: Any = None,
     source: str | None = None,
 ) -> PrioritizedLaw:
     """Load a law file.
@@ -182,9 +182,12 @@ def load_law(
         robot_sha256: when given, the law must have been fitted for this robot.
         allow_robot_mismatch: accept a law of another robot anyway.
         validate: check the file against its layout first.
-        kernel_dtype: precision of the RBF part of ``control()`` (float32 by default:
-            half the memory read per call, rounding error growing with the dual coefficients,
-            ~1e-6 relative for well-regularized laws; ``control_batch`` is always float64).
+        kernel_dtype: precision of the RBF part of ``control()``.  None (default): float32
+            for exact kernel levels (half the memory read per call, rounding error growing
+            with the dual coefficients, ~1e-6 relative for well-regularized laws) and
+            float64 for Nyström levels (whose coefficients cancel: float32 was off by 4e-2
+            of the offsets); a dtype given applies to every level.  ``control_batch`` is
+            always float64.
         source: the name of the file the bytes came from, for messages (with bytes).
 
     Raises:
@@ -228,6 +231,11 @@ def load_law(
                 lg = f["levels"][key]
                 kernel = str(lg.attrs["kernel"])
                 info = {k[5:]: _plain(v) for k, v in lg.attrs.items() if k.startswith("info_")}
+                if "theta" not in lg and not ("support" in lg and "dual_coef" in lg):
+                    raise LawFileError(
+                        f"{p}:/levels/{key}: a level needs theta (linear) or support and "
+                        "dual_coef (kernel); the file is damaged: refit the law"
+                    )
                 nystroem = _read_nystroem(lg, p, key) if "nystroem" in lg else None
                 ranked.append(
                     (

@@ -382,10 +382,25 @@ def _fit_level(
     kest: WeightedKernelRidge
     if cfg.approx == "nystroem":
         # M landmarks, at most the level's samples (a held-out fold trains on fewer than the
-        # whole recording); the choice is seeded by the level's place and sample count
+        # whole recording); the choice is seeded by the level's place and sample count.  The
+        # bandwidth is the exact fit's: the median heuristic on the same support rows with
+        # the same seed
+        bw = cfg.bandwidth
+        if bw is None and cfg.kernel != "linear":
+            from prioctl.laws.kernels import median_bandwidth
+            from prioctl.laws.regression import _regularization
+
+            _, keep = _regularization(
+                cfg.regularizer,
+                lam,
+                w[sel],
+                cost[sel] if cfg.regularizer == "crkr" else None,
+                "NystroemKernelRidge",
+            )
+            bw = median_bandwidth(z[sel][keep], cfg.seed)
         kest = NystroemKernelRidge(
             kernel=cfg.kernel,
-            bandwidth=cfg.bandwidth,
+            bandwidth=bw,
             lam=lam,
             regularizer=cfg.regularizer,
             n_components=min(components(cfg, sel.shape[0]), sel.shape[0]),

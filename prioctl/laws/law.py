@@ -232,6 +232,9 @@ class PrioritizedLaw:
         q0, kp, kd: the null-space control's posture [rad] and gains.
         robot_sha256: hash of the robot MJCF the demonstrations were recorded on.
         meta: everything else stored with the law (hyperparameters, provenance).
+        kernel_dtype: precision of the RBF part of ``control()`` (constructor argument):
+            None gives float32 for exact kernel levels and float64 for Nyström levels
+            (see :func:`prioctl.load_law`).
     """
 
     def __init__(
@@ -245,7 +248,7 @@ class PrioritizedLaw:
         kd: FloatArray,
         robot_sha256: str,
         meta: Mapping[str, Any] | None = None,
-        kernel_dtype: Any = np.float32,
+        kernel_dtype: Any = None,
     ) -> None:
         self.order = tuple(order)
         self.primitives = dict(primitives)
@@ -262,7 +265,8 @@ class PrioritizedLaw:
             zip(self._names, np.cumsum((0, *self._dims))[:-1].tolist(), strict=True)
         )
         self._m = int(sum(self._dims))
-        self.kernel_dtype = np.dtype(kernel_dtype)
+        self._dtype_given = kernel_dtype is not None
+        self.kernel_dtype = np.dtype(np.float32 if kernel_dtype is None else kernel_dtype)
         self._compile()
 
     # -- fast evaluation --------------------------------------------------------------------
@@ -305,7 +309,17 @@ class PrioritizedLaw:
             if lev.kernel in ("rbf", "linear+rbf"):
                 rbf_levels.append((lev, idx))
         self._theta = theta
-        self._rbf = _KernelPlan(rbf_levels, dim, self.kernel_dtype) if rbf_levels else None
+        # exact levels in kernel_dtype; Nyström levels in float64 unless float32 was asked
+        # for explicitly: their β = P w are large and cancel (max |β| 3e5 against 47 for the
+        # exact law on the same data), so float32 kernel values gave errors of 4e-2 to 2e-1
+        # of the offsets, against 4e-10 in float64
+        groups: dict[Any, list[tuple[Level, NDArray[np.intp]]]] = {}
+        for lev, idx in rbf_levels:
+            dt = self.kernel_dtype
+            if lev.nystroem is not None and not self._dtype_given:
+                dt = np.dtype(np.float64)
+            groups.setdefault(dt, []).append((lev, idx))
+        self._plans = [_KernelPlan(group, dim, dt) for dt, group in groups.items()]
         self._theta_batch = theta_batch
         self._kernel_batch = kernel_levels
         self._v = np.empty(dim)
@@ -357,8 +371,8 @@ class PrioritizedLaw:
         """
         v = self._stack_input(xdd, qd, q)
         u: FloatArray = v @ self._theta
-        if self._rbf is not None:
-            u += self._rbf.offset(v)
+        for plan in self._plans:
+            u += plan.offset(v)
         return u
 
     def control_vector(self, q: FloatArray, qd: FloatArray, xdd: FloatArray) -> FloatArray:
@@ -374,8 +388,8 @@ class PrioritizedLaw:
         v[m : m + nv] = qd
         v[m + nv : m + 2 * nv] = q
         u: FloatArray = v @ self._theta
-        if self._rbf is not None:
-            u += self._rbf.offset(v)
+        for plan in self._plans:
+            u += plan.offset(v)
         return u
 
     def control_batch(self, Q: Any, QD: Any, XDD: Mapping[str, Any]) -> FloatArray:

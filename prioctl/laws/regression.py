@@ -338,9 +338,12 @@ class NystroemKernelRidge(WeightedKernelRidge):
         S = np.ascontiguousarray(Xa[idx])  # (n_s, d)
         U = np.ascontiguousarray(Y[idx])  # (n_s, k)
         if self.regularizer == "crkr":
+            # ω = 1/c, scaled by c_max with λ (the same minimizer): ω ∈ [1, 1e12], no
+            # overflow for tiny costs; all costs 0 is the exact fit's D = 0 (no ridge)
             c = _vector(sample_cost, w.shape[0], "sample_cost", f"{owner}.fit")[idx]
-            floor = 1e-12 * max(float(np.max(c)), 1e-300)
-            omega = 1.0 / np.maximum(c, floor)
+            cmax = float(np.max(c))
+            omega = cmax / np.maximum(c, 1e-12 * cmax) if cmax > 0 else np.ones_like(c)
+            lam *= cmax
         else:
             omega = w[idx]
         if bandwidth is not None:
