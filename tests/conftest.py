@@ -9,6 +9,13 @@ from prioctl.preset import Preset, load_preset
 from prioctl.robot import Robot
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the Dask tests last: a Dask client leaves Python threads behind (its IO loop, its
+    offload pool), and with other threads alive the validator cannot isolate its reads in a
+    forked child, so the tests of that isolation (tests/test_validate.py) would skip."""
+    items.sort(key=lambda item: item.path.name == "test_dask.py")
+
+
 @pytest.fixture(scope="session")
 def preset() -> Preset:
     return load_preset("bouncing")

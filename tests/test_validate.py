@@ -526,9 +526,17 @@ def test_dataset_claiming_more_data_than_stored_is_not_read(demos: Path) -> None
 
 # --------------------------------------------------------------------------- isolation
 
-needs_fork = pytest.mark.skipif(
-    not layout_mod._can_isolate(), reason="isolation needs fork (Linux, one thread)"
-)
+
+@pytest.fixture
+def _fork_now() -> None:
+    """Skip unless the validator can fork at the moment the test runs (not only when the
+    module was collected): a test that crashes on purpose must never run in-process, which
+    is what the validator does when other Python threads exist (a Dask client's, say)."""
+    if not layout_mod._can_isolate():
+        pytest.skip("isolation needs fork (Linux, one Python thread)")
+
+
+needs_fork = pytest.mark.usefixtures("_fork_now")
 
 
 def _attribute_reads(
