@@ -159,7 +159,8 @@ _OPTIONS: list[Callable[[Any], Any]] = [
         type=click.IntRange(min=0),
         default=0,
         show_default=True,
-        help="Seed of every random choice (support subsample, bandwidth heuristic).",
+        help="Seed of every random choice (support subsample, Nystroem landmarks, bandwidth "
+        "heuristic).",
     ),
 ]
 
