@@ -92,15 +92,12 @@ def _fit(demos: Path, args: Any, **kw: Any) -> tuple[Any, float]:
 
 
 def _timed_calls(fn: Any, calls: int) -> np.ndarray:
-    for _ in range(200):
-        fn()
-    out = np.empty(calls)
-    clock = time.perf_counter_ns
-    for i in range(calls):
-        t0 = clock()
-        fn()
-        out[i] = clock() - t0
-    return out / 1e3  # [us]
+    """Per-call times [µs] (``bench_control_latency``'s timer)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_control_latency import _time
+
+    out: np.ndarray = _time(fn, calls)
+    return out
 
 
 def _latency(law: Any, calls: int) -> np.ndarray:

@@ -310,10 +310,19 @@ def _one_blas_thread() -> Iterator[None]:
                 _BLAS_STATE[1] = None
 
 
-def run_episode_task(task: EpisodeTask) -> EpisodeResult:
-    """Play one episode (the function the executors map), with BLAS on one thread."""
+def run_episode_task(
+    task: EpisodeTask,
+    *,
+    on_start: Callable[[Any], object] | None = None,
+    on_tick: Callable[[Any, float, int], object] | None = None,
+) -> EpisodeResult:
+    """Play one episode (the function the executors map), with BLAS on one thread;
+    ``on_start(sim)`` before it and ``on_tick(sim, t, hits)`` every tick (``render``)."""
     with _one_blas_thread():
         ep, ctrl = _episode_setup(task)
+        if on_start is not None:
+            on_start(ep.sim)
+        hook = None if on_tick is None else (lambda t, hits: on_tick(ep.sim, t, hits))
         result: EpisodeResult = ep.run(
             ctrl,
             seed=task.seed,
@@ -321,6 +330,7 @@ def run_episode_task(task: EpisodeTask) -> EpisodeResult:
             cap=task.cap,
             keep_trajectory=task.keep_trajectory,
             level=ep.preset.evaluation.level(task.level),
+            on_tick=hook,
         )
     return result
 

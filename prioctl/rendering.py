@@ -340,24 +340,11 @@ def _play(
     on_tick: Callable[[Any, float, int], object] | None,
 ) -> EpisodeResult:
     """Run a task as :func:`prioctl.evaluation.run_episode_task` does, with the hooks."""
-    from prioctl.evaluation import _CACHE, _episode_setup, _one_blas_thread
+    from prioctl.evaluation import _CACHE, run_episode_task
 
     _CACHE.clear()
     try:
-        with _one_blas_thread():  # the bits evaluate plays
-            ep, ctrl = _episode_setup(task)
-            if on_start is not None:
-                on_start(ep.sim)
-            hook = None if on_tick is None else (lambda t, hits: on_tick(ep.sim, t, hits))
-            result: EpisodeResult = ep.run(
-                ctrl,
-                seed=task.seed,
-                episode=task.episode,
-                cap=task.cap,
-                keep_trajectory=task.keep_trajectory,
-                level=ep.preset.evaluation.level(task.level),
-                on_tick=hook,
-            )
+        result: EpisodeResult = run_episode_task(task, on_start=on_start, on_tick=on_tick)
     finally:
         _CACHE.clear()  # the machinery holds the model whose buffer a renderer resized
     return result
