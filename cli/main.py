@@ -53,6 +53,7 @@ def _register() -> None:
     from .files import validate
     from .fit import fit
     from .inspect_file import inspect_file
+    from .logs import export_cmd, import_cmd
     from .record import record
     from .render import render_cmd
     from .reproduce import reproduce_cmd
@@ -61,6 +62,8 @@ def _register() -> None:
 
     cli.add_command(robot)
     cli.add_command(record)
+    cli.add_command(import_cmd)
+    cli.add_command(export_cmd)
     cli.add_command(fit)
     cli.add_command(eval_cmd)
     cli.add_command(validate)

@@ -167,6 +167,12 @@ class Robot:
         tau: FloatArray = self._pin.rnea(self.model, self.data, q, qd, qdd)
         return tau
 
+    def forward_dynamics(self, q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
+        """Accelerations q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − g(q)) (nv,) [rad/s²], by ABA (the
+        inverse of :meth:`inverse_dynamics`)."""
+        qdd: FloatArray = self._pin.aba(self.model, self.data, q, qd, tau)
+        return qdd
+
     def limit_margin(self, q: FloatArray) -> FloatArray:
         """Distance of each joint to its nearer limit (nq,) [rad]; negative outside."""
         margin: FloatArray = np.minimum(q - self.lower, self.upper - q)

@@ -72,7 +72,9 @@ class Recording:
     tasks: dict[str, TaskTrace]
     variants: dict[
         str, NDArray[Any]
-    ]  # start, stop (V,), seed (V, 3) int; duration (V,); y0, g, gd, yd0 (V, m)
+    ]  # start, stop (V,), seed (V, 4) int; duration (V,); y0, g, gd, yd0 (V, m)
+    # attributes ``import_*`` of an imported primitive (prioctl.importing); empty if recorded
+    provenance: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,8 @@ def _write_recording(parent: h5py.Group, rec: Recording) -> None:
     g.attrs["noise_sigma"] = float(rec.noise_sigma)
     g.attrs["noise_band"] = np.asarray(rec.noise_band, dtype=np.float64)
     g.attrs.create("priority", data=list(rec.priority), dtype=str_dt)
+    for key, val in rec.provenance.items():
+        g.attrs[key] = val
 
     def put(grp: Any, name: str, data: NDArray[Any], unit: str | None = None) -> None:
         ds = grp.create_dataset(name, data=data, chunks=True if data.ndim and data.size else None)
@@ -398,6 +402,12 @@ class PrimitiveDemos:
         grp = self._demos._group(f"primitives/{self.name}")
         return {k: grp.attrs[k] for k in grp.attrs}
 
+    @property
+    def imported(self) -> bool:
+        """True when these demonstrations were imported from a log (``prioctl import``),
+        not recorded from the simulated teacher."""
+        return "import_source" in self._demos._group(f"primitives/{self.name}").attrs
+
 
 @dataclass
 class _LazyMap(Mapping[str, Any]):
@@ -537,6 +547,7 @@ class Demos:
             variant=np.array(p.variant),
             tasks=tasks,
             variants={k: np.array(v) for k, v in p.variants.items()},
+            provenance={k: v for k, v in a.items() if k.startswith("import_")},
         )
 
     def close(self) -> None:

@@ -17,6 +17,29 @@ def _rng(a: np.ndarray) -> str:
     )
 
 
+def _provenance(a: dict[str, object]) -> list[str]:
+    """Where an imported primitive's quantities came from (its ``import_*`` attributes)."""
+
+    def get(key: str) -> str:
+        v = a.get(f"import_{key}", "?")
+        return v.decode() if isinstance(v, bytes) else str(v)
+
+    topic = get("topic")
+    sg = (
+        f"; Savitzky-Golay window {get('sg_window')} samples, order {get('sg_order')}"
+        if get("differentiator") != "none"
+        else ""
+    )
+    return [
+        f"from {get('source')} ({get('format')}{', topic ' + topic if topic else ''}, "
+        f"sha256 {get('sha256')[:16]}…, {float(get('rate')):g} Hz) by prioctl "
+        f"{get('prioctl_version')}",
+        f"velocities {get('velocities')}, accelerations {get('accelerations')}, "
+        f"task accelerations {get('task_targets')}{sg}",
+        f"variants  {get('variants')}",
+    ]
+
+
 def summarize_demos(path: str | os.PathLike[str]) -> list[str]:
     """Lines describing a demonstrations file: primitives, samples, duration, ranges."""
     p = Path(path)
@@ -47,11 +70,18 @@ def summarize_demos(path: str | os.PathLike[str]) -> list[str]:
             nvar = len(pd.variants["start"])
             clipped = int(np.count_nonzero(pd.clipped))
             dur = float(pd.t[-1] - pd.t[0]) + (float(pd.t[1] - pd.t[0]) if n > 1 else 0.0)
-            out.append(
+            head = (
                 f"primitive   {name}: {n} samples, {dur:.2f} s, {nvar} variants, "
-                f"{clipped} clipped, seed {int(a['seed'])}, noise {float(a['noise_sigma']):g} "
-                f"rad/s^2, priority {' > '.join(str(x) for x in a['priority'])}"
+                f"{clipped} clipped, "
             )
+            if pd.imported:
+                out.append(head + "imported (no teacher, no DMP)")
+                out.extend("  " + line for line in _provenance(a))
+            else:
+                out.append(
+                    head + f"seed {int(a['seed'])}, noise {float(a['noise_sigma']):g} "
+                    f"rad/s^2, priority {' > '.join(str(x) for x in a['priority'])}"
+                )
             out.append(f"  q [rad]   {_rng(pd.q)}")
             for task in pd.traced:
                 comps = ", ".join(

@@ -1,0 +1,215 @@
+"""``prioctl import`` and ``prioctl export``: a real robot's logs into demonstrations, and back."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from prioctl.preset import DEFAULT_PRESET
+
+_FORMATS = ["csv", "npz", "rosbag", "mcap"]
+
+
+@click.command("import")
+@click.argument("log", type=click.Path(path_type=Path))
+@click.option(
+    "--primitive",
+    required=True,
+    metavar="NAME",
+    help="The preset's primitive the log demonstrates.",
+)
+@click.option(
+    "--preset",
+    "preset_name",
+    default=DEFAULT_PRESET,
+    show_default=True,
+    help="Shipped preset name or path to a preset TOML (its robot, tasks and null-space gains).",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(_FORMATS),
+    default=None,
+    help="Log format. Default: from the name (.csv, .npz, .bag, .mcap; a folder with "
+    "metadata.yaml is a ROS 2 bag).",
+)
+@click.option(
+    "--topic",
+    default=None,
+    metavar="TOPIC",
+    help="Bags: the sensor_msgs/JointState topic. Default: /joint_states.",
+)
+@click.option(
+    "--command-topic",
+    default=None,
+    metavar="TOPIC",
+    help="Bags: commanded accelerations (trajectory_msgs/JointTrajectory, points[0]."
+    "accelerations; held until the next). Default: /joint_commands, if the bag has it.",
+)
+@click.option(
+    "--target-topic",
+    default=None,
+    metavar="TOPIC",
+    help="Bags: desired task accelerations (trajectory_msgs/JointTrajectory, joint_names "
+    "'<primitive>.<component>'). Default: /task_targets, if the bag has it.",
+)
+@click.option(
+    "--joints",
+    default=None,
+    metavar="J1,J2,...",
+    help="The log's names for the robot's joints, in the robot's order (other joints of "
+    "the log are ignored). Default: the log uses the robot's names.",
+)
+@click.option(
+    "--segments",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="CSV of 'start,stop' times [s], one variant per line (half-open; samples in no "
+    "segment are left out). Default: cut the log at pauses of the primitive's task motion "
+    "(a stretch of >= 0.1 s with task speed below 5 % of its 95th percentile) and at gaps "
+    "in time.",
+)
+@click.option(
+    "--sg-window",
+    type=int,
+    default=None,
+    metavar="SAMPLES",
+    help="Savitzky-Golay window (odd number of samples) where velocities or accelerations "
+    "are differentiated from the log (scipy.signal.savgol_filter). Default: the odd count "
+    "nearest 30 ms (15 at 500 Hz).",
+)
+@click.option(
+    "--sg-order",
+    type=int,
+    default=3,
+    show_default=True,
+    help="Savitzky-Golay polynomial order.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Demonstrations file to write (HDF5, demos/1).",
+)
+@click.option(
+    "--append", is_flag=True, help="Add the primitive to an existing file of the same robot."
+)
+@click.option(
+    "--overwrite", is_flag=True, help="With --append: replace a primitive the file already holds."
+)
+@click.option("--force", is_flag=True, help="Replace an existing output file.")
+@click.option("--quiet", is_flag=True, help="Print nothing on success.")
+def import_cmd(
+    log: Path,
+    primitive: str,
+    preset_name: str,
+    fmt: str | None,
+    topic: str | None,
+    command_topic: str | None,
+    target_topic: str | None,
+    joints: str | None,
+    segments: Path | None,
+    sg_window: int | None,
+    sg_order: int,
+    output: Path,
+    append: bool,
+    overwrite: bool,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Import a robot's log of one primitive into a demonstrations file.
+
+    LOG is a CSV or NPZ table (columns t, q_<joint>, and optionally qd_<joint>,
+    qdd_<joint> commanded accelerations, tau_<joint> torques, xdd_<primitive>.<component>
+    desired task accelerations; SI units, radians), a ROS 1 bag, a ROS 2 bag folder or an
+    MCAP file (sensor_msgs/JointState).  Missing velocities and accelerations are
+    differentiated (Savitzky-Golay); torques become accelerations through the robot's
+    dynamics, M(q)^-1 (tau - h(q, qd)).  A log has no DMP: every primitive's desired task
+    acceleration is its measured one, J qdd + Jdot qd, unless the log carries them.  The
+    file records where every quantity came from; fit, search and inspect read it like a
+    recording.  Writing is atomic: on any error nothing is written.
+    """
+    from prioctl.importing import import_log
+
+    path = import_log(
+        log,
+        output,
+        primitive=primitive,
+        preset=preset_name,
+        fmt=fmt,
+        topic=topic,
+        command_topic=command_topic,
+        target_topic=target_topic,
+        joints=[j.strip() for j in joints.split(",")] if joints else None,
+        segments=segments,
+        sg_window=sg_window,
+        sg_order=sg_order,
+        append=append,
+        overwrite=overwrite,
+        force=force,
+    )
+    if not quiet:
+        click.echo(f"wrote {path} (primitive {primitive} from {log})")
+
+
+@click.command("export")
+@click.argument("demos", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(_FORMATS),
+    default="csv",
+    show_default=True,
+    help="csv, npz, rosbag (a ROS 1 .bag) or mcap (ROS 2 messages).",
+)
+@click.option(
+    "--primitive",
+    "primitives",
+    multiple=True,
+    metavar="NAME",
+    help="Primitive to export (repeatable). Default: every primitive of the file.",
+)
+@click.option(
+    "--columns",
+    default="qd,qdd,tau,xdd",
+    show_default=True,
+    metavar="SETS",
+    help="Optional column sets besides t and q: qd, qdd (commanded accelerations), tau "
+    "(applied torques), xdd (desired task accelerations). Fewer sets make a log like a "
+    "real robot's (e.g. 'qd,tau').",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder to write <primitive>.<ext> and <primitive>.segments.csv into.",
+)
+@click.option("--force", is_flag=True, help="Replace files of the same names in the folder.")
+@click.option("--quiet", is_flag=True, help="Print nothing on success.")
+def export_cmd(
+    demos: Path,
+    fmt: str,
+    primitives: tuple[str, ...],
+    columns: str,
+    output: Path,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Write each primitive of a demonstrations file as a log that `prioctl import` reads.
+
+    One file per primitive, named after it (hit.csv, hit.bag, ...), with its variants in
+    <primitive>.segments.csv: `prioctl import hit.csv --primitive hit --segments
+    hit.segments.csv` gives back the same demonstrations and, fitted, the same law.
+    """
+    from prioctl.importing import export_demos
+
+    fields = [c.strip() for c in columns.split(",") if c.strip()]
+    files = export_demos(
+        demos, output, fmt=fmt, primitives=primitives or None, fields=fields, force=force
+    )
+    if not quiet:
+        for f in files:
+            click.echo(f"wrote {f}")

@@ -1,0 +1,735 @@
+"""``import`` and ``export``: demonstrations from a real robot's logs, and back.
+
+:func:`import_log` turns a joint-space log (CSV, NPZ, ROS bag or MCAP; see
+:mod:`prioctl.io.logs`) of one primitive into a primitive group of a ``demos/1`` file, the
+same layout ``record`` writes, so ``fit``, ``search`` and ``inspect`` work on it unchanged.
+What a simulated teacher knows and a log does not is derived, by stated rules:
+
+* **Joints** are matched by name to the preset's robot (``joints=`` gives the log's names
+  for the robot's joints, in the robot's order).  Positions are radians: a joint whose
+  values leave ±2π but would fit its range in degrees is refused as degrees.
+* **Velocities** q̇: the log's, else the Savitzky–Golay first derivative of q
+  (``scipy.signal.savgol_filter``, window ``sg_window`` samples, polynomial order
+  ``sg_order``, on each run of evenly spaced samples).
+* **Accelerations** u = q̈: the commanded accelerations when logged; else from logged
+  torques through the robot's dynamics, q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − g(q)) (Pinocchio's
+  ABA); else the Savitzky–Golay derivative (of q̇ when logged, else the second derivative
+  of q).
+* **Torques** τ: the log's, else the inverse dynamics of u (RNEA).  A sample whose logged
+  torque sits at a joint's limit is marked ``clipped``.
+* **Task traces** x, ẋ of every primitive of the preset come from q and q̇ with the robot
+  model.  A real log has no DMP: the desired ẍ of every primitive (the demonstrated one
+  and the held ones) is its measured task acceleration J(q) q̈ + J̇(q, q̇) q̇, unless the
+  log carries the controller's desired task accelerations (``xdd_<primitive>.<comp>``
+  columns, or the ``/task_targets`` topic), which are then used as they are.
+* **u₀** = −K_D q̇ − K_P (q − q₀) from the preset's null-space gains.
+* **Variants**: one per segment of a segments file (``start,stop`` in seconds per line,
+  half-open [start, stop); samples outside every segment are dropped); without one, the
+  log is cut at pauses of the demonstrated primitive's task motion (:data:`PAUSE_RULE`).
+* **Provenance** (attributes ``import_*`` of the primitive's group): the source file's name
+  and SHA-256, format, topic, where velocities, accelerations and task targets came from,
+  the differentiator and its settings, the variants' rule, prioctl's version.
+
+:func:`export_demos` writes one log per primitive in exactly this form (commanded
+accelerations and desired task accelerations included) plus its segments file, so a
+recording can be looked at in other tools and imported again to the same law.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
+from prioctl.io.logs import FORMATS, JointLog, LogError, log_format, read_log, write_log
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from prioctl.io.demos import Recording
+    from prioctl.preset import Preset
+    from prioctl.robot import Robot
+
+    FloatArray = NDArray[np.float64]
+
+SG_ORDER = 3
+SG_WINDOW_SECONDS = 0.03  # default window: the odd sample count nearest 30 ms
+GAP_FACTOR = 5.0  # a time step above this × the median step splits the log into runs
+PAUSE_SPEED = 0.05  # pause: task speed below this fraction of its 95th percentile ...
+PAUSE_SECONDS = 0.1  # ... for at least this long
+PAUSE_RULE = (
+    f"cut at the middle of every pause: a stretch of at least {PAUSE_SECONDS:g} s in which "
+    f"the demonstrated primitive's task speed |ẋ| stays below {PAUSE_SPEED:g} × its 95th "
+    f"percentile, and at every gap in time of more than {GAP_FACTOR:g} median time steps"
+)
+TORQUE_LIMIT_TOL = 1e-9  # [N m] a logged torque this close to its limit counts as clipped
+_LIMIT_SLACK = 0.1  # [rad] positions may leave the model's joint range by this much
+
+
+class LogImportError(PrioctlError):
+    """A log that cannot become demonstrations (joints, units, too few samples, ...)."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def default_sg_window(rate: float, order: int = SG_ORDER) -> int:
+    """The default Savitzky–Golay window [samples]: the odd count nearest
+    :data:`SG_WINDOW_SECONDS` at ``rate`` Hz, at least ``order + 2`` (15 at 500 Hz)."""
+    n = round(SG_WINDOW_SECONDS * rate)
+    n = n + 1 if n % 2 == 0 else n
+    least = order + 2 if order % 2 == 1 else order + 1
+    return int(max(n, least))
+
+
+def _match_joints(
+    log: JointLog, robot_joints: tuple[str, ...], joints: Sequence[str] | None
+) -> JointLog:
+    """The log with its joint columns in the robot's order (renamed to the robot's names)."""
+    where = f"{log.path}" + (f" ({log.topic})" if log.topic else "")
+    if joints is not None:
+        names = tuple(joints)
+        if len(names) != len(robot_joints):
+            raise LogImportError(
+                f"--joints names {len(names)} joint(s); the robot has {len(robot_joints)} "
+                f"({', '.join(robot_joints)}): give the log's name of each, in that order"
+            )
+        for n in names:
+            if n not in log.joints:
+                raise UnknownNameError("joint", n, log.joints, where=f"{where} (--joints)")
+    else:
+        extra = [j for j in log.joints if j not in robot_joints]
+        if extra:
+            raise LogImportError(
+                f"{where}: joint {extra[0]!r} is not a joint of the robot (its joints: "
+                f"{', '.join(robot_joints)}); use --joints to name the log's joints in the "
+                "robot's order"
+            )
+        missing = [j for j in robot_joints if j not in log.joints]
+        if missing:
+            raise LogImportError(
+                f"{where}: no joint {missing[0]!r} of the robot (the log has "
+                f"{', '.join(log.joints)}); use --joints to name the log's joints in the "
+                "robot's order"
+            )
+        names = robot_joints
+    idx = [log.joints.index(n) for n in names]
+
+    def cols(a: FloatArray | None) -> FloatArray | None:
+        return None if a is None else np.ascontiguousarray(a[:, idx])
+
+    return JointLog(
+        path=log.path,
+        format=log.format,
+        t=log.t,
+        joints=robot_joints,
+        q=np.ascontiguousarray(log.q[:, idx]),
+        qd=cols(log.qd),
+        qdd=cols(log.qdd),
+        tau=cols(log.tau),
+        targets=log.targets,
+        xdd=log.xdd,
+        topic=log.topic,
+        where=log.where,
+    )
+
+
+def _check_units(log: JointLog, robot: Robot) -> None:
+    """Refuse positions in degrees, and positions outside the robot's joint range."""
+    lo, hi = robot.lower, robot.upper
+    for k, name in enumerate(log.joints):
+        col = log.q[:, k]
+        i_max = int(np.argmax(np.abs(col)))
+        worst = float(col[i_max])
+        if abs(worst) > 2 * np.pi:
+            as_rad = np.deg2rad(col)
+            fits = bool(
+                np.all(as_rad >= lo[k] - _LIMIT_SLACK) and np.all(as_rad <= hi[k] + _LIMIT_SLACK)
+            )
+            hint = (
+                "it looks like degrees; prioctl reads radians: convert with numpy.deg2rad"
+                if fits
+                else "more than a full turn"
+            )
+            raise LogImportError(
+                f"{log.path}: {log.where(i_max)}: q_{name} is {worst:g}; {hint} "
+                f"(the joint's range is [{lo[k]:g}, {hi[k]:g}] rad)"
+            )
+        out = np.flatnonzero((col < lo[k] - _LIMIT_SLACK) | (col > hi[k] + _LIMIT_SLACK))
+        if out.size:
+            i = int(out[0])
+            raise LogImportError(
+                f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g} rad, outside the joint's "
+                f"range [{lo[k]:g}, {hi[k]:g}] rad of the robot; is it the same robot and "
+                "the same joint zero?"
+            )
+
+
+def _runs(t: FloatArray) -> list[tuple[int, int]]:
+    """Half-open index ranges of evenly sampled stretches (split at gaps in time)."""
+    if len(t) < 2:
+        return [(0, len(t))]
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    cuts = np.flatnonzero(dt > GAP_FACTOR * med) + 1
+    bounds = [0, *cuts.tolist(), len(t)]
+    return list(itertools.pairwise(bounds))
+
+
+def _savgol(
+    y: FloatArray, t: FloatArray, runs: list[tuple[int, int]], window: int, order: int, deriv: int
+) -> FloatArray:
+    from scipy.signal import savgol_filter
+
+    out = np.empty_like(y)
+    for a, b in runs:
+        seg = y[a:b]
+        delta = float(np.median(np.diff(t[a:b])))
+        out[a:b] = savgol_filter(
+            seg, window, order, deriv=deriv, delta=delta, axis=0, mode="interp"
+        )
+    return out
+
+
+def _read_segments(path: Path) -> FloatArray:
+    """A segments file: lines ``start,stop`` [s] (a header ``start,stop`` and ``#``
+    comments allowed)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogImportError(f"cannot read segments file {path}: {exc}") from None
+    rows: list[tuple[float, float]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = [p.strip() for p in s.split(",")]
+        if parts == ["start", "stop"]:
+            continue
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            a, b = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise LogImportError(
+                f"{path}: line {lineno}: expected 'start,stop' (two times in seconds), "
+                f"got {s[:60]!r}"
+            ) from None
+        if not (np.isfinite(a) and np.isfinite(b) and b > a):
+            raise LogImportError(
+                f"{path}: line {lineno}: a segment needs finite start < stop, got {a:g}, {b:g}"
+            )
+        if rows and a < rows[-1][1]:
+            raise LogImportError(
+                f"{path}: line {lineno}: segment [{a:g}, {b:g}) starts before the one before "
+                f"it ends ({rows[-1][1]:g}); segments must be in time order and not overlap"
+            )
+        rows.append((a, b))
+    if not rows:
+        raise LogImportError(f"{path}: no segments (expected lines 'start,stop' in seconds)")
+    return np.array(rows, dtype=np.float64)
+
+
+def _assign_segments(t: FloatArray, seg: FloatArray, path: Path) -> NDArray[np.int64]:
+    """Variant index of every sample (−1: in no segment)."""
+    eps = 1e-9  # [s] a time written with a few digits less still falls in its segment
+    variant = np.full(len(t), -1, dtype=np.int64)
+    for v, (a, b) in enumerate(seg):
+        inside = (t >= a - eps) & (t < b - eps)
+        if not inside.any():
+            raise LogImportError(
+                f"{path}: segment {v + 1} [{a:g}, {b:g}) s holds no sample of the log "
+                f"(which spans {t[0]:g} to {t[-1]:g} s)"
+            )
+        variant[inside] = v
+    return variant
+
+
+def _pause_variants(
+    speed: FloatArray, t: FloatArray, runs: list[tuple[int, int]]
+) -> NDArray[np.int64]:
+    """Variant index of every sample by :data:`PAUSE_RULE`."""
+    n = len(t)
+    scale = float(np.percentile(speed, 95)) if n else 0.0
+    slow = speed < PAUSE_SPEED * scale if scale > 0 else np.zeros(n, dtype=bool)
+    cuts: set[int] = {a for a, _ in runs[1:]}
+    k = 0
+    while k < n:
+        if not slow[k]:
+            k += 1
+            continue
+        j = k
+        while j < n and slow[j]:
+            j += 1
+        if k > 0 and j < n and t[j - 1] - t[k] >= PAUSE_SECONDS:
+            cuts.add((k + j) // 2)
+        k = j
+    variant = np.zeros(n, dtype=np.int64)
+    for c in sorted(cuts):
+        variant[c:] += 1
+    return variant
+
+
+def _torque_limits(preset: Preset, robot: Robot) -> FloatArray:
+    from prioctl.sim.stepper import Simulation
+
+    return np.asarray(Simulation(preset, robot).torque_limit, dtype=np.float64)
+
+
+def _needed_samples(preset: Preset, nv: int) -> int:
+    """Samples the largest model (the single model, all primitives' ẍ) needs: one per
+    feature."""
+    return sum(preset.primitive(n).task.dim for n in preset.primitive_names) + 2 * nv + 1
+
+
+def build_recording(
+    log: JointLog,
+    *,
+    primitive: str,
+    preset: Preset,
+    joints: Sequence[str] | None = None,
+    segments: str | os.PathLike[str] | None = None,
+    sg_window: int | None = None,
+    sg_order: int = SG_ORDER,
+) -> tuple[Recording, float]:
+    """The demonstrations of ``primitive`` from a checked log (module docstring).
+
+    Returns:
+        the recording and the log's control rate [Hz] (1 / median time step).
+    """
+    import prioctl
+    from prioctl.io.demos import Recording, TaskTrace
+    from prioctl.tasks import TaskStack
+    from prioctl.teacher import nullspace_control
+
+    if primitive not in preset.primitives:
+        raise UnknownNameError(
+            "primitive", primitive, preset.primitive_names, where=f"preset {preset.name!r}"
+        )
+    robot = preset.robot()
+    log = _match_joints(log, tuple(preset.joints), joints)
+    nv = robot.nv
+    n = log.n_samples
+    need = _needed_samples(preset, nv)
+    if n < need:
+        raise LogImportError(
+            f"{log.path}: {n} samples, fewer than the {need} a fit needs (one per feature of "
+            f"the single model: {need - 2 * nv - 1} task accelerations, q̇, q and 1); log longer"
+        )
+    _check_units(log, robot)
+    runs = _runs(log.t)
+    rate = 1.0 / float(np.median(np.diff(log.t)))
+    differentiate = log.qd is None or (log.qdd is None and log.tau is None)
+    if isinstance(sg_order, bool) or not isinstance(sg_order, (int, np.integer)) or sg_order < 2:
+        raise InvalidParameterError("sg_order", "import", "an integer ≥ 2", sg_order)
+    window = default_sg_window(rate, sg_order) if sg_window is None else sg_window
+    if (
+        isinstance(window, bool)
+        or not isinstance(window, (int, np.integer))
+        or window <= sg_order
+        or window % 2 == 0
+    ):
+        raise InvalidParameterError(
+            "sg_window", "import", f"an odd number of samples > the order {sg_order}", window
+        )
+    if differentiate:
+        short = [(a, b) for a, b in runs if b - a < window]
+        if short:
+            a, b = short[0]
+            raise LogImportError(
+                f"{log.path}: {log.where(a)}: a stretch of {b - a} evenly spaced samples "
+                f"(between gaps in time) is shorter than the Savitzky–Golay window of "
+                f"{window}; use a smaller --sg-window or log without gaps"
+            )
+    q = log.q
+    if log.qd is not None:
+        qd, vel_source = log.qd, "logged"
+    else:
+        qd, vel_source = _savgol(q, log.t, runs, window, sg_order, 1), "savgol"
+    limits = _torque_limits(preset, robot)
+    if log.qdd is not None:
+        u, acc_source = log.qdd, "commanded"
+    elif log.tau is not None:
+        u = np.empty_like(q)
+        for i in range(n):
+            u[i] = robot.forward_dynamics(q[i], qd[i], log.tau[i])
+        acc_source = "torque"
+    elif log.qd is not None:
+        u, acc_source = _savgol(log.qd, log.t, runs, window, sg_order, 1), "savgol"
+    else:
+        u, acc_source = _savgol(q, log.t, runs, window, sg_order, 2), "savgol"
+    if log.tau is not None:
+        tau = log.tau
+        clipped = np.any(np.abs(tau) >= limits - TORQUE_LIMIT_TOL, axis=1)
+    else:
+        tau = np.empty_like(q)
+        for i in range(n):
+            tau[i] = robot.inverse_dynamics(q[i], qd[i], u[i])
+        clipped = np.any(np.abs(tau) > limits, axis=1)
+        tau = np.clip(tau, -limits, limits)
+    u0 = nullspace_control(q, qd, preset.q0, preset.kp_null, preset.kd_null)
+
+    # task traces of every primitive of the preset
+    names = preset.primitive_names
+    specs = [preset.primitive(p) for p in names]
+    stack = TaskStack([s.task for s in specs])
+    m = stack.dim
+    X, XD, XDD = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
+    for i in range(n):
+        st = stack.evaluate_kinematics(robot.site_kinematics(q[i], qd[i]))
+        X[i], XD[i] = st.x, st.xd
+        XDD[i] = st.jacobian @ u[i] + st.drift
+    target_source = "measured"
+    if log.xdd is not None:
+        known = {
+            f"{p}.{c}": (sl.start + k)
+            for p, s, sl in zip(names, specs, stack.slices, strict=True)
+            for k, c in enumerate(s.task.components)
+        }
+        for tn in log.targets:
+            if tn not in known:
+                raise LogImportError(
+                    f"{log.path}: task target {tn!r} is not a component of the preset's "
+                    f"primitives (valid: {', '.join(known)})"
+                )
+        got = set(log.targets)
+        for p, s in zip(names, specs, strict=True):
+            comps = [f"{p}.{c}" for c in s.task.components]
+            have = [c in got for c in comps]
+            if any(have) and not all(have):
+                lacking = comps[have.index(False)]
+                raise LogImportError(
+                    f"{log.path}: task targets of {p!r} lack {lacking!r}; give every "
+                    "component of a primitive or none"
+                )
+        for k, tn in enumerate(log.targets):
+            XDD[:, known[tn]] = log.xdd[:, k]
+        target_source = "logged: " + ", ".join(log.targets)
+
+    # variants
+    if segments is not None:
+        seg_path = Path(segments)
+        variant = _assign_segments(log.t, _read_segments(seg_path), seg_path)
+        keep = variant >= 0
+        if not keep.all():
+            warnings.warn(
+                f"{int(np.count_nonzero(~keep))} of {n} samples of {log.path} lie in no "
+                f"segment of {seg_path} and are left out",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        seg_rule = f"segments file {seg_path.name} (sha256 {_sha256(seg_path)[:16]}…)"
+    else:
+        active = stack.slices[names.index(primitive)]
+        speed = np.linalg.norm(XD[:, active], axis=1)
+        variant = _pause_variants(speed, log.t, runs)
+        keep = np.ones(n, dtype=bool)
+        seg_rule = "pauses: " + PAUSE_RULE
+    idx = np.flatnonzero(keep)
+    if len(idx) < need:
+        raise LogImportError(
+            f"{log.path}: {len(idx)} samples in the segments, fewer than the {need} a fit needs"
+        )
+    # renumber variants 0..V-1 over the kept samples
+    _, variant_k = np.unique(variant[idx], return_inverse=True)
+    variant_k = variant_k.astype(np.int64)
+    t = log.t[idx]
+    dt_med = 1.0 / rate
+    starts = np.flatnonzero(np.r_[True, variant_k[1:] != variant_k[:-1]])
+    stops = np.r_[starts[1:], len(idx)]
+    sl_a = stack.slices[names.index(primitive)]
+    Xk, XDk = X[idx], XD[idx]
+    durations = np.array([t[i1 - 1] - t[i0] + dt_med for i0, i1 in zip(starts, stops, strict=True)])
+    z = np.empty(len(idx))  # the phase a DMP of each variant's duration would have
+    for i0, i1, d in zip(starts, stops, durations, strict=True):
+        z[i0:i1] = np.exp(-preset.dmp.alpha_z * (t[i0:i1] - t[i0]) / d)
+    tasks = {
+        p: TaskTrace(
+            components=s.task.components,
+            x=np.ascontiguousarray(Xk[:, sl]),
+            xd=np.ascontiguousarray(XDk[:, sl]),
+            xdd=np.ascontiguousarray(XDD[idx][:, sl]),
+            z=z.copy(),
+        )
+        for p, s, sl in zip(names, specs, stack.slices, strict=True)
+    }
+    V = len(starts)
+    variants = {
+        "start": starts.astype(np.int64),
+        "stop": stops.astype(np.int64),
+        "duration": durations,
+        "y0": Xk[starts][:, sl_a],
+        "g": Xk[stops - 1][:, sl_a],
+        "gd": XDk[stops - 1][:, sl_a],
+        "yd0": XDk[starts][:, sl_a],
+        "seed": np.zeros((V, 4), dtype=np.int64),
+    }
+    provenance: dict[str, Any] = {
+        "import_source": log.path.name,
+        "import_sha256": _sha256(log.path),
+        "import_format": log.format,
+        "import_topic": log.topic or "",
+        "import_joints": ",".join(joints) if joints is not None else ",".join(preset.joints),
+        "import_velocities": vel_source,
+        "import_accelerations": acc_source,
+        "import_task_targets": target_source,
+        "import_differentiator": (
+            "scipy.signal.savgol_filter" if "savgol" in (vel_source, acc_source) else "none"
+        ),
+        "import_sg_window": np.int64(window),
+        "import_sg_order": np.int64(sg_order),
+        "import_variants": seg_rule,
+        "import_rate": float(rate),
+        "import_prioctl_version": prioctl.__version__,
+    }
+    rec = Recording(
+        name=primitive,
+        seconds=float(t[-1] - t[0] + dt_med),
+        seed=0,
+        noise_sigma=0.0,
+        noise_band=(0.0, 0.0),
+        priority=(primitive, *(p for p in names if p != primitive)),
+        t=np.ascontiguousarray(t),
+        q=np.ascontiguousarray(q[idx]),
+        qd=np.ascontiguousarray(qd[idx]),
+        u=np.ascontiguousarray(u[idx]),
+        u0=np.ascontiguousarray(u0[idx]),
+        tau=np.ascontiguousarray(tau[idx]),
+        clipped=np.ascontiguousarray(clipped[idx]),
+        variant=variant_k,
+        tasks=tasks,
+        variants=variants,
+        provenance=provenance,
+    )
+    return rec, rate
+
+
+def import_log(
+    log: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    primitive: str,
+    preset: str | os.PathLike[str] | Preset = "bouncing",
+    fmt: str | None = None,
+    topic: str | None = None,
+    command_topic: str | None = None,
+    target_topic: str | None = None,
+    joints: Sequence[str] | None = None,
+    segments: str | os.PathLike[str] | None = None,
+    sg_window: int | None = None,
+    sg_order: int = SG_ORDER,
+    append: bool = False,
+    overwrite: bool = False,
+    force: bool = False,
+) -> Path:
+    """Import a robot's log of one primitive into a ``demos/1`` file (module docstring).
+
+    Args:
+        log: the log file (CSV, NPZ, ROS 1 bag, ROS 2 bag folder or MCAP).
+        output: the demonstrations file to write.
+        primitive: which of the preset's primitives the log demonstrates.
+        preset: the preset (its robot, tasks and null-space gains).
+        fmt: ``csv``, ``npz``, ``rosbag`` or ``mcap`` (default: from the file name).
+        topic, command_topic, target_topic: bags: the ``sensor_msgs/JointState`` topic
+            (default ``/joint_states``), commanded accelerations (``/joint_commands``) and
+            desired task accelerations (``/task_targets``), both
+            ``trajectory_msgs/JointTrajectory``.
+        joints: the log's names of the robot's joints, in the robot's order (default: the
+            log uses the robot's names).
+        segments: a file of ``start,stop`` times [s], one variant each (default: cut at
+            pauses, :data:`PAUSE_RULE`).
+        sg_window, sg_order: the Savitzky–Golay window [samples, odd] and polynomial order
+            used where velocities or accelerations are differentiated (default window:
+            :func:`default_sg_window`).
+        append: add the primitive to an existing demonstrations file of the same robot.
+        overwrite: with ``append``, replace a primitive the file already holds.
+        force: replace an existing output file.
+
+    Returns:
+        the path written.
+
+    Raises:
+        PrioctlError: a log that cannot be read or used (one line naming the file and the
+            row, message or column); nothing is written then.
+    """
+    from prioctl.io.atomic import check_writable
+    from prioctl.io.demos import TeacherSettings, check_append_target, write_demos
+    from prioctl.preset import Preset, load_preset
+    from prioctl.recorder import TEACHER_RCOND, OutputExistsError
+
+    pre = preset if isinstance(preset, Preset) else load_preset(preset)
+    if primitive not in pre.primitives:
+        raise UnknownNameError(
+            "primitive", primitive, pre.primitive_names, where=f"preset {pre.name!r}"
+        )
+    if append and force:
+        raise InvalidParameterError(
+            "force",
+            "import",
+            "not combined with append (append adds to a file, force replaces it)",
+            True,
+        )
+    out = Path(output)
+    check_writable(out)
+    if out.exists() and not (append or force):
+        raise OutputExistsError(
+            f"{out} exists; use --append to add the primitive to it or --force to replace it"
+        )
+    jl = read_log(log, fmt, topic=topic, command_topic=command_topic, target_topic=target_topic)
+    rec, rate = build_recording(
+        jl,
+        primitive=primitive,
+        preset=pre,
+        joints=joints,
+        segments=segments,
+        sg_window=sg_window,
+        sg_order=sg_order,
+    )
+    teacher = TeacherSettings(
+        metric=pre.record.metric,
+        rcond=TEACHER_RCOND,
+        control_rate=float(rate),
+        physics_timestep=pre.physics_timestep,
+        q0=pre.q0,
+        kp_null=pre.kp_null,
+        kd_null=pre.kd_null,
+    )
+    if out.exists() and append:
+        check_append_target(out, pre, (primitive,), overwrite, teacher)
+    else:
+        append = False
+    return write_demos(out, {primitive: rec}, preset=pre, teacher=teacher, append=append)
+
+
+# -- export -----------------------------------------------------------------------------------
+
+EXPORT_SUFFIX = {"csv": ".csv", "npz": ".npz", "rosbag": ".bag", "mcap": ".mcap"}
+EXPORT_FIELDS = ("qd", "qdd", "tau", "xdd")
+
+
+def recording_log(demos: Any, name: str, fields: Sequence[str] = EXPORT_FIELDS) -> JointLog:
+    """One primitive of an open demonstrations file as a log (what export writes)."""
+    p = demos[name]
+    joints = tuple(demos.preset.joints)
+    traced = p.traced
+    targets: list[str] = []
+    cols: list[FloatArray] = []
+    grp = demos._f[f"primitives/{name}/tasks"]
+    for j in traced:
+        comps = [str(c) for c in grp[j].attrs["components"]]
+        targets += [f"{j}.{c}" for c in comps]
+        cols.append(np.asarray(p.xdd[j], dtype=np.float64))
+    return JointLog(
+        path=Path(demos.path),
+        format="",
+        t=np.asarray(p.t, dtype=np.float64),
+        joints=joints,
+        q=np.asarray(p.q, dtype=np.float64),
+        qd=np.asarray(p.qd, dtype=np.float64) if "qd" in fields else None,
+        qdd=np.asarray(p.u, dtype=np.float64) if "qdd" in fields else None,
+        tau=np.asarray(p.tau, dtype=np.float64) if "tau" in fields else None,
+        targets=tuple(targets) if "xdd" in fields else (),
+        xdd=np.concatenate(cols, axis=1) if "xdd" in fields else None,
+    )
+
+
+def segments_text(t: FloatArray, start: NDArray[np.int64], stop: NDArray[np.int64]) -> str:
+    """A segments file for variants [start, stop) of samples at times t."""
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    lines = ["start,stop"]
+    for a, b in zip(start, stop, strict=True):
+        t_stop = float(t[b]) if b < len(t) else float(t[-1]) + dt
+        lines.append(f"{float(t[a])!r},{t_stop!r}")
+    return "\n".join(lines) + "\n"
+
+
+def export_demos(
+    demos: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    fmt: str = "csv",
+    primitives: Sequence[str] | None = None,
+    fields: Sequence[str] = EXPORT_FIELDS,
+    force: bool = False,
+) -> list[Path]:
+    """Write each primitive of a demonstrations file as a log that :func:`import_log`
+    reads: ``<primitive><suffix>`` and ``<primitive>.segments.csv`` (its variants) in the
+    folder ``output``.
+
+    Args:
+        demos: the demonstrations file.
+        output: the folder to write into (created if missing).
+        fmt: ``csv``, ``npz``, ``rosbag`` (a ROS 1 ``.bag``) or ``mcap`` (ROS 2 messages).
+        primitives: which primitives (default: all of the file's).
+        fields: which optional columns to write besides t and q: any of ``qd``, ``qdd``
+            (the commanded accelerations u), ``tau`` (the applied torques) and ``xdd`` (every
+            primitive's desired task accelerations).  Default: all, so that an import
+            gives back the same demonstrations.
+        force: replace files of the same names in ``output``.
+
+    Returns:
+        the files written.
+    """
+    from prioctl.io.atomic import check_output_dir, staged_folder
+    from prioctl.io.demos import load_demos
+
+    if fmt not in FORMATS:
+        raise UnknownNameError("format", fmt, FORMATS)
+    bad = [f for f in fields if f not in EXPORT_FIELDS]
+    if bad:
+        raise UnknownNameError("column set", bad[0], EXPORT_FIELDS, where="export fields")
+    out = Path(output)
+    check_output_dir(out)
+    written: list[Path] = []
+    with load_demos(demos) as d:
+        names = tuple(primitives) if primitives else d.primitives
+        for n in names:
+            if n not in d.primitives:
+                raise UnknownNameError("primitive", n, d.primitives, where=str(d.path))
+        targets = [f"{n}{EXPORT_SUFFIX[fmt]}" for n in names] + [f"{n}.segments.csv" for n in names]
+        if not force:
+            clash = [t for t in targets if (out / t).exists()]
+            if clash:
+                raise PrioctlError(f"{out / clash[0]} exists; use --force to replace it")
+        with staged_folder(out) as work:
+            for n in names:
+                jl = recording_log(d, n, fields)
+                comment = (
+                    f"prioctl export of primitive {n} from {Path(d.path).name}; "
+                    "columns: t [s], q_ [rad], qd_ [rad/s], qdd_ commanded [rad/s^2], "
+                    "tau_ applied [N m], xdd_<primitive>.<component> desired task acceleration"
+                )
+                write_log(jl, work / f"{n}{EXPORT_SUFFIX[fmt]}", fmt, comment=comment)
+                v = d[n].variants
+                (work / f"{n}.segments.csv").write_text(
+                    segments_text(jl.t, np.asarray(v["start"]), np.asarray(v["stop"])),
+                    encoding="utf-8",
+                )
+                written.append(out / f"{n}{EXPORT_SUFFIX[fmt]}")
+    return written
+
+
+__all__ = [
+    "PAUSE_RULE",
+    "LogError",
+    "LogImportError",
+    "build_recording",
+    "default_sg_window",
+    "export_demos",
+    "import_log",
+    "log_format",
+]
