@@ -70,6 +70,7 @@ PAUSE_RULE = (
     f"percentile, and at every gap in time of more than {GAP_FACTOR:g} median time steps"
 )
 TORQUE_LIMIT_TOL = 1e-9  # [N m] a logged torque this close to its limit counts as clipped
+MIN_RATE, MAX_RATE = 1.0, 1e5  # [Hz] sample rates a robot log may have
 _LIMIT_SLACK = 0.1  # [rad] positions may leave the model's joint range by this much
 
 
@@ -176,6 +177,27 @@ def _check_units(log: JointLog, robot: Robot) -> None:
                 f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g} rad, outside the joint's "
                 f"range [{lo[k]:g}, {hi[k]:g}] rad of the robot; is it the same robot and "
                 "the same joint zero?"
+            )
+
+
+def _check_velocity_units(log: JointLog, runs: list[tuple[int, int]]) -> None:
+    """Refuse logged velocities that are the positions' derivative in degrees per second."""
+    assert log.qd is not None
+    dq = np.empty_like(log.q)
+    for a, b in runs:
+        if b - a < 2:
+            dq[a:b] = 0.0
+            continue
+        dq[a:b] = np.gradient(log.q[a:b], log.t[a:b], axis=0)
+    for k, name in enumerate(log.joints):
+        d, v = dq[:, k], log.qd[:, k]
+        if float(np.sqrt(np.mean(d * d))) < 1e-6:
+            continue  # a joint that does not move tells nothing
+        gain = float(np.dot(v, d) / np.dot(d, d))  # least-squares qd ≈ gain · dq/dt
+        if abs(gain / np.rad2deg(1.0) - 1.0) < 0.2:
+            raise LogImportError(
+                f"{log.path}: qd_{name} is {gain:.1f} × the derivative of q_{name}: it looks "
+                "like degrees per second; prioctl reads rad/s: convert with numpy.deg2rad"
             )
 
 
@@ -313,6 +335,7 @@ def build_recording(
     """
     import prioctl
     from prioctl.io.demos import Recording, TaskTrace
+    from prioctl.laws.settings import FitSettings
     from prioctl.tasks import TaskStack
     from prioctl.teacher import nullspace_control
 
@@ -333,6 +356,12 @@ def build_recording(
     _check_units(log, robot)
     runs = _runs(log.t)
     rate = 1.0 / float(np.median(np.diff(log.t)))
+    if not MIN_RATE <= rate <= MAX_RATE:
+        raise LogImportError(
+            f"{log.path}: the samples are {1.0 / rate:g} apart in t, i.e. {rate:g} Hz; t must "
+            f"be in seconds (a robot log is sampled at {MIN_RATE:g} Hz to {MAX_RATE:g} Hz): "
+            "convert milliseconds or nanoseconds to seconds"
+        )
     differentiate = log.qd is None or (log.qdd is None and log.tau is None)
     if isinstance(sg_order, bool) or not isinstance(sg_order, (int, np.integer)) or sg_order < 2:
         raise InvalidParameterError("sg_order", "import", "an integer ≥ 2", sg_order)
@@ -357,6 +386,7 @@ def build_recording(
             )
     q = log.q
     if log.qd is not None:
+        _check_velocity_units(log, runs)
         qd, vel_source = log.qd, "logged"
     else:
         qd, vel_source = _savgol(q, log.t, runs, window, sg_order, 1), "savgol"
@@ -468,6 +498,16 @@ def build_recording(
         for p, s, sl in zip(names, specs, stack.slices, strict=True)
     }
     V = len(starts)
+    folds = FitSettings().folds
+    if len(starts) < folds:
+        how = "segments" if segments is not None else "pauses (the pause rule)"
+        warnings.warn(
+            f"{log.path}: {V} variant(s) from {how}; a fit's default {folds}-fold "
+            "cross-validation over variants needs at least "
+            f"{folds}: give --segments, or fit with fewer --folds (or a fixed --lam)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     variants = {
         "start": starts.astype(np.int64),
         "stop": stops.astype(np.int64),
@@ -480,7 +520,6 @@ def build_recording(
     }
     provenance: dict[str, Any] = {
         "import_source": log.path.name,
-        "import_sha256": _sha256(log.path),
         "import_format": log.format,
         "import_topic": log.topic or "",
         "import_joints": ",".join(joints) if joints is not None else ",".join(preset.joints),
@@ -496,6 +535,8 @@ def build_recording(
         "import_rate": float(rate),
         "import_prioctl_version": prioctl.__version__,
     }
+    if log.path.exists():  # an in-memory log built in Python may have no file
+        provenance["import_sha256"] = _sha256(log.path)
     rec = Recording(
         name=primitive,
         seconds=float(t[-1] - t[0] + dt_med),

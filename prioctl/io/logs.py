@@ -268,7 +268,7 @@ def check_log(log: JointLog) -> None:
                 else [f"{key}_{j}" for j in log.joints]
             )
             raise LogError(
-                f"{log.path}: {log.where(flat)}: {names[col]} is {row[col]!r}; every value "
+                f"{log.path}: {log.where(flat)}: {names[col]} is {float(row[col])}; every value "
                 "must be a finite number"
             )
     if n >= 2:
@@ -277,8 +277,8 @@ def check_log(log: JointLog) -> None:
         if bad_t.size:
             i = int(bad_t[0]) + 1
             raise LogError(
-                f"{log.path}: {log.where(i)}: time {log.t[i]!r} s does not increase (the "
-                f"sample before is at {log.t[i - 1]!r} s); samples must be in time order"
+                f"{log.path}: {log.where(i)}: time {float(log.t[i])!r} s does not increase (the "
+                f"sample before is at {float(log.t[i - 1])!r} s); samples must be in time order"
             )
 
 
