@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import click
@@ -9,6 +12,18 @@ import click
 from prioctl.preset import DEFAULT_PRESET
 
 _FORMATS = ["csv", "npz", "rosbag", "mcap"]
+
+
+@contextlib.contextmanager
+def _warnings_as_lines() -> Iterator[None]:
+    """The library's warnings (dropped samples, few variants) as one line each on stderr."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                click.echo(f"warning: {' '.join(str(w.message).split())}", err=True)
 
 
 @click.command("import")
@@ -133,23 +148,24 @@ def import_cmd(
     """
     from prioctl.importing import import_log
 
-    path = import_log(
-        log,
-        output,
-        primitive=primitive,
-        preset=preset_name,
-        fmt=fmt,
-        topic=topic,
-        command_topic=command_topic,
-        target_topic=target_topic,
-        joints=[j.strip() for j in joints.split(",")] if joints else None,
-        segments=segments,
-        sg_window=sg_window,
-        sg_order=sg_order,
-        append=append,
-        overwrite=overwrite,
-        force=force,
-    )
+    with _warnings_as_lines():
+        path = import_log(
+            log,
+            output,
+            primitive=primitive,
+            preset=preset_name,
+            fmt=fmt,
+            topic=topic,
+            command_topic=command_topic,
+            target_topic=target_topic,
+            joints=[j.strip() for j in joints.split(",")] if joints else None,
+            segments=segments,
+            sg_window=sg_window,
+            sg_order=sg_order,
+            append=append,
+            overwrite=overwrite,
+            force=force,
+        )
     if not quiet:
         click.echo(f"wrote {path} (primitive {primitive} from {log})")
 
