@@ -84,6 +84,9 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
         g.attrs["single"] = np.bool_(meta.get("single", False))
         g.attrs["lam"] = np.float64(meta.get("lam", np.nan))
         g.attrs["alpha"] = np.float64(meta.get("alpha", np.nan))
+        if law.command_range is not None:  # what check_output() trusts the law with
+            g.attrs["command_min"] = law.command_range[0]
+            g.attrs["command_max"] = law.command_range[1]
         g.attrs["feature_layout"] = (
             "phi = [xdd of the level's inputs..., qd, q, 1]; linear level: "
             "du = ((phi - scaler_mean) / scaler_scale) @ theta; kernel level: "
@@ -290,6 +293,11 @@ def load_law(
                 robot_sha256=str(f.attrs["robot_sha256"]),
                 meta=meta,
                 kernel_dtype=kernel_dtype,
+                command_range=(
+                    np.stack([g.attrs["command_min"], g.attrs["command_max"]])
+                    if "command_min" in g.attrs and "command_max" in g.attrs
+                    else None
+                ),
             )
         except PrioctlError:
             raise

@@ -740,6 +740,12 @@ def _problem(demos: Demos, seq: tuple[str, ...], metric: str) -> _Problem:
     return _Problem(order=seq, dims=dims, data=data, xdd_rms=xdd_rms, nv=robot.nv)
 
 
+def _command_range(problem: _Problem) -> FloatArray:
+    """Per joint, the least and greatest command u = û + u₀ of the data fitted on (2, nv)."""
+    U = np.concatenate([d.target + d.u0 for d in problem.data.values()], axis=0)
+    return np.stack([U.min(axis=0), U.max(axis=0)])
+
+
 def fit_law(
     demos: str | os.PathLike[str] | Demos,
     order: Sequence[str] | str | None = None,
@@ -905,4 +911,5 @@ def _fit_problem(
         kd=np.asarray(demos.teacher["kd_null"], dtype=np.float64),
         robot_sha256=demos.robot_sha256,
         meta=meta,
+        command_range=_command_range(problem),
     )

@@ -220,6 +220,23 @@ class _KernelPlan:
         return out
 
 
+COMMAND_MARGIN = 1000.0
+"""Default margin of :meth:`PrioritizedLaw.check_output`: the fitted command range widened
+by this many times its width on each side.  Measured on 2026-12-18 (linear and kernel laws,
+two orders, 6 episodes each at the calm and harsh levels, cap 30): the commands of working
+laws left their fitted range by at most 2.6 widths when calm and 252 widths when harsh
+(with the torque clipped, in episodes that scored 1 hit), while a law whose coefficients
+were corrupted commanded about 10⁴ widths.  A deployment on a real robot should set a
+tighter margin (:meth:`PrioritizedLaw.set_command_margin`)."""
+COMMAND_FLOOR = 1.0
+"""[rad/s²] the least width a joint's range counts with (a joint that barely moved in the
+demonstrations still may be commanded this much beyond them)."""
+
+
+class LawOutOfRangeError(PrioctlError):
+    """A law commands far outside the range of commands it was fitted on."""
+
+
 class PrioritizedLaw:
     """A prioritized control law u = u₀ + Σ_n Δu_n over motor primitives.
 
@@ -249,6 +266,7 @@ class PrioritizedLaw:
         robot_sha256: str,
         meta: Mapping[str, Any] | None = None,
         kernel_dtype: Any = None,
+        command_range: Any = None,
     ) -> None:
         self.order = tuple(order)
         self.primitives = dict(primitives)
@@ -259,6 +277,15 @@ class PrioritizedLaw:
         self.nv = int(self.q0.shape[0])
         self.robot_sha256 = robot_sha256
         self.meta: dict[str, Any] = dict(meta or {})
+        self.command_range: FloatArray | None = None
+        if command_range is not None:
+            cr = np.asarray(command_range, dtype=np.float64)
+            if cr.shape != (2, self.nv) or not np.all(np.isfinite(cr)) or np.any(cr[0] > cr[1]):
+                raise ShapeMismatchError(
+                    "command_range (finite min ≤ max per joint)", (2, self.nv), cr.shape
+                )
+            self.command_range = cr
+        self.set_command_margin(COMMAND_MARGIN)
         self._names = tuple(self.primitives)
         self._dims = tuple(self.primitives[n] for n in self._names)
         self._offsets = dict(
@@ -439,6 +466,64 @@ class PrioritizedLaw:
             phi = lev.features([cols[n] for n in lev.inputs], QD, Q)
             out[lev.name] = lev.offset_batch(phi)
         return out
+
+    # -- what it may command ------------------------------------------------------------------
+    def set_command_margin(self, margin: float) -> None:
+        """Widen the fitted command range by ``margin`` × its width on each side (per
+        joint) to get the limits :meth:`check_output` enforces (default
+        :data:`COMMAND_MARGIN`)."""
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be a finite number ≥ 0, got {margin!r}")
+        self.command_margin = float(margin)
+        if self.command_range is None:
+            self._lo = np.full(self.nv, -np.inf)
+            self._hi = np.full(self.nv, np.inf)
+            return
+        lo, hi = self.command_range
+        width = np.maximum(hi - lo, COMMAND_FLOOR)
+        self._lo = lo - margin * width
+        self._hi = hi + margin * width
+
+    @property
+    def command_limits(self) -> tuple[FloatArray, FloatArray]:
+        """Per joint, the lowest and highest command [rad/s²] :meth:`check_output` accepts:
+        the range of the commands the law was fitted on, widened by
+        ``command_margin`` × its width on each side (±inf for a law file without a range)."""
+        return self._lo.copy(), self._hi.copy()
+
+    def in_range(self, u: FloatArray) -> bool:
+        """Whether the command ``u`` (nv,) is finite and within :attr:`command_limits` (the
+        cheap test a control loop runs every tick; :meth:`check_output` says why not)."""
+        return bool(np.all(u >= self._lo) and np.all(u <= self._hi))
+
+    def check_output(self, u: Any) -> None:
+        """Raise :class:`LawOutOfRangeError` unless ``u`` is a command this law can be
+        trusted with: finite and within :attr:`command_limits` on every joint.
+
+        :meth:`control` stays a pure function and never checks; a caller that drives a
+        robot calls this on every command (``prioctl eval`` and ``render`` end an episode
+        with reason ``law_out_of_range`` when it fails).  A corrupted or extrapolating law
+        commands far outside what it was fitted on, where nothing it learned holds.
+        """
+        u = np.asarray(u, dtype=np.float64).reshape(-1)
+        if u.shape != (self.nv,):
+            raise ShapeMismatchError("u", (self.nv,), u.shape)
+        if self.in_range(u):
+            return
+        bad = ~((u >= self._lo) & (u <= self._hi))
+        j = int(np.flatnonzero(bad)[0])
+        assert self.command_range is not None or not np.isfinite(u[j])
+        raise LawOutOfRangeError(
+            f"the law commands u[{j}] = {u[j]:.4g} rad/s², outside the range it can be trusted "
+            f"with [{self._lo[j]:.4g}, {self._hi[j]:.4g}] rad/s² (its fitted commands "
+            + (
+                f"[{self.command_range[0, j]:.4g}, {self.command_range[1, j]:.4g}] "
+                if self.command_range is not None
+                else "unknown "
+            )
+            + f"widened by {self.command_margin:g}× their width); the law extrapolates or is "
+            "corrupted: do not send this command"
+        )
 
     # -- identity ---------------------------------------------------------------------------
     def check_robot(self, robot_sha256: str, *, allow_mismatch: bool = False) -> None:

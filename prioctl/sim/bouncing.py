@@ -49,7 +49,7 @@ if TYPE_CHECKING:
 
     FloatArray = NDArray[np.float64]
 
-END_REASONS = ("cap", "missed", "out of reach", "timeout")
+END_REASONS = ("cap", "missed", "out of reach", "timeout", "law_out_of_range")
 _REPLAN_MIN = 0.06  # [s] no goal updates closer than this to the hit
 _QUIET = 3.0  # [s] without a hit: timeout
 _SETTLED = 6  # observations after a filter (re)start before its estimate is used
@@ -331,6 +331,7 @@ class BouncingEpisode:
             else None
         )
         site = int(sim.model.site(self.preset.site).id) if keep_trajectory else -1
+        guard = getattr(controller, "in_range", None)  # a learned law's command check
         k = 0
         limit = (cap + 2) * (strat.flight + 0.5) + 2.0
         t = 0.0
@@ -380,6 +381,9 @@ class BouncingEpisode:
                         runner.set_goal(g, gd, time_to_go=plan.t_hit - t)
             xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
             u = controller(q, qd, xdd, st)
+            if guard is not None and not guard(u):
+                reason = "law_out_of_range"  # never sent to the robot (check_output)
+                break
             miss = st.jacobian @ u + st.drift - xdd
             sq_task += miss * miss
             sq_desired += xdd * xdd
@@ -478,6 +482,10 @@ class LawController:
     ) -> FloatArray:
         out: FloatArray = self.law.control_vector(q, qd, xdd[self.index])
         return out
+
+    def in_range(self, u: FloatArray) -> bool:
+        """The law's :meth:`~prioctl.laws.law.PrioritizedLaw.in_range` (command guard)."""
+        return bool(self.law.in_range(u))
 
 
 class OracleController:
