@@ -37,6 +37,7 @@ recording can be looked at in other tools and imported again to the same law.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import os
@@ -62,6 +63,8 @@ if TYPE_CHECKING:
 SG_ORDER = 3
 SG_WINDOW_SECONDS = 0.03  # default window: the odd sample count nearest 30 ms
 GAP_FACTOR = 5.0  # a time step above this × the median step splits the log into runs
+RATE_TOL = 0.02  # appending: a log within 2 % of the file's control rate has the same rate
+EVEN_TOL = 0.01  # a run whose steps stay within 1 % of their median is evenly sampled
 PAUSE_SPEED = 0.05  # pause: task speed below this fraction of its 95th percentile ...
 PAUSE_SECONDS = 0.1  # ... for at least this long
 PAUSE_RULE = (
@@ -150,34 +153,27 @@ def _match_joints(
 
 
 def _check_units(log: JointLog, robot: Robot) -> None:
-    """Refuse positions in degrees, and positions outside the robot's joint range."""
+    """Refuse positions outside the robot's joint range (by more than a small slack),
+    saying so when they would fit it as degrees."""
     lo, hi = robot.lower, robot.upper
     for k, name in enumerate(log.joints):
         col = log.q[:, k]
-        i_max = int(np.argmax(np.abs(col)))
-        worst = float(col[i_max])
-        if abs(worst) > 2 * np.pi:
-            as_rad = np.deg2rad(col)
-            fits = bool(
-                np.all(as_rad >= lo[k] - _LIMIT_SLACK) and np.all(as_rad <= hi[k] + _LIMIT_SLACK)
-            )
-            hint = (
-                "it looks like degrees; prioctl reads radians: convert with numpy.deg2rad"
-                if fits
-                else "more than a full turn"
-            )
-            raise LogImportError(
-                f"{log.path}: {log.where(i_max)}: q_{name} is {worst:g}; {hint} "
-                f"(the joint's range is [{lo[k]:g}, {hi[k]:g}] rad)"
-            )
         out = np.flatnonzero((col < lo[k] - _LIMIT_SLACK) | (col > hi[k] + _LIMIT_SLACK))
-        if out.size:
-            i = int(out[0])
+        if not out.size:
+            continue
+        i = int(out[0])
+        as_rad = np.deg2rad(col)
+        if np.all(as_rad >= lo[k] - _LIMIT_SLACK) and np.all(as_rad <= hi[k] + _LIMIT_SLACK):
             raise LogImportError(
-                f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g} rad, outside the joint's "
-                f"range [{lo[k]:g}, {hi[k]:g}] rad of the robot; is it the same robot and "
-                "the same joint zero?"
+                f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g}, outside the joint's "
+                f"range [{lo[k]:g}, {hi[k]:g}] rad; it looks like degrees: prioctl reads "
+                "radians (convert with numpy.deg2rad)"
             )
+        raise LogImportError(
+            f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g} rad, outside the joint's "
+            f"range [{lo[k]:g}, {hi[k]:g}] rad of the robot; is it the same robot and the "
+            "same joint zero?"
+        )
 
 
 def _check_velocity_units(log: JointLog, runs: list[tuple[int, int]]) -> None:
@@ -214,17 +210,38 @@ def _runs(t: FloatArray) -> list[tuple[int, int]]:
 
 def _savgol(
     y: FloatArray, t: FloatArray, runs: list[tuple[int, int]], window: int, order: int, deriv: int
-) -> FloatArray:
+) -> tuple[FloatArray, int]:
+    """The ``deriv``-th Savitzky–Golay derivative of ``y`` on each run of samples.
+
+    A run whose time steps differ from their median by more than :data:`EVEN_TOL` (a
+    dropped message, jitter) is resampled onto an even grid at its median step by a cubic
+    spline, filtered there, and the derivative is read back at the samples' own times by
+    a cubic spline; an evenly sampled run is filtered as it is.  Returns the derivative
+    and the number of runs resampled.
+    """
+    from scipy.interpolate import CubicSpline
     from scipy.signal import savgol_filter
 
     out = np.empty_like(y)
+    resampled = 0
     for a, b in runs:
-        seg = y[a:b]
-        delta = float(np.median(np.diff(t[a:b])))
-        out[a:b] = savgol_filter(
-            seg, window, order, deriv=deriv, delta=delta, axis=0, mode="interp"
+        ts, seg = t[a:b], y[a:b]
+        dt = np.diff(ts)
+        delta = float(np.median(dt))
+        if np.all(np.abs(dt - delta) <= EVEN_TOL * delta):
+            out[a:b] = savgol_filter(
+                seg, window, order, deriv=deriv, delta=delta, axis=0, mode="interp"
+            )
+            continue
+        resampled += 1
+        n = max(round((ts[-1] - ts[0]) / delta) + 1, window)
+        grid = ts[0] + (ts[-1] - ts[0]) * np.arange(n) / (n - 1)
+        even = CubicSpline(ts, seg, axis=0)(grid)
+        d = savgol_filter(
+            even, window, order, deriv=deriv, delta=float(grid[1] - grid[0]), axis=0, mode="interp"
         )
-    return out
+        out[a:b] = CubicSpline(grid, d, axis=0)(ts)
+    return out, resampled
 
 
 def _read_segments(path: Path) -> FloatArray:
@@ -268,14 +285,15 @@ def _read_segments(path: Path) -> FloatArray:
 
 def _assign_segments(t: FloatArray, seg: FloatArray, path: Path) -> NDArray[np.int64]:
     """Variant index of every sample (−1: in no segment)."""
-    eps = 1e-9  # [s] a time written with a few digits less still falls in its segment
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    eps = 1e-3 * step  # [s] a time written with a few digits less still falls in its segment
     variant = np.full(len(t), -1, dtype=np.int64)
     for v, (a, b) in enumerate(seg):
         inside = (t >= a - eps) & (t < b - eps)
         if not inside.any():
             raise LogImportError(
-                f"{path}: segment {v + 1} [{a:g}, {b:g}) s holds no sample of the log "
-                f"(which spans {t[0]:g} to {t[-1]:g} s)"
+                f"{path}: segment {v + 1} [{a!r}, {b!r}) s holds no sample of the log "
+                f"(which spans {float(t[0])!r} to {float(t[-1])!r} s)"
             )
         variant[inside] = v
     return variant
@@ -366,7 +384,7 @@ def build_recording(
     if isinstance(sg_order, bool) or not isinstance(sg_order, (int, np.integer)) or sg_order < 2:
         raise InvalidParameterError("sg_order", "import", "an integer ≥ 2", sg_order)
     window = default_sg_window(rate, sg_order) if sg_window is None else sg_window
-    if (
+    if (differentiate or sg_window is not None) and (
         isinstance(window, bool)
         or not isinstance(window, (int, np.integer))
         or window <= sg_order
@@ -385,11 +403,12 @@ def build_recording(
                 f"{window}; use a smaller --sg-window or log without gaps"
             )
     q = log.q
+    resampled = 0
     if log.qd is not None:
         _check_velocity_units(log, runs)
         qd, vel_source = log.qd, "logged"
     else:
-        qd, vel_source = _savgol(q, log.t, runs, window, sg_order, 1), "savgol"
+        (qd, resampled), vel_source = _savgol(q, log.t, runs, window, sg_order, 1), "savgol"
     limits = _torque_limits(preset, robot)
     if log.qdd is not None:
         u, acc_source = log.qdd, "commanded"
@@ -399,9 +418,9 @@ def build_recording(
             u[i] = robot.forward_dynamics(q[i], qd[i], log.tau[i])
         acc_source = "torque"
     elif log.qd is not None:
-        u, acc_source = _savgol(log.qd, log.t, runs, window, sg_order, 1), "savgol"
+        (u, resampled), acc_source = _savgol(log.qd, log.t, runs, window, sg_order, 1), "savgol"
     else:
-        u, acc_source = _savgol(q, log.t, runs, window, sg_order, 2), "savgol"
+        (u, resampled), acc_source = _savgol(q, log.t, runs, window, sg_order, 2), "savgol"
     if log.tau is not None:
         tau = log.tau
         clipped = np.any(np.abs(tau) >= limits - TORQUE_LIMIT_TOL, axis=1)
@@ -533,6 +552,8 @@ def build_recording(
         "import_sg_order": np.int64(sg_order),
         "import_variants": seg_rule,
         "import_rate": float(rate),
+        "import_resampled_runs": np.int64(resampled),
+        "import_samples_left_out": np.int64(n - len(idx)),
         "import_prioctl_version": prioctl.__version__,
     }
     if log.path.exists():  # an in-memory log built in Python may have no file
@@ -630,7 +651,14 @@ def import_log(
         raise OutputExistsError(
             f"{out} exists; use --append to add the primitive to it or --force to replace it"
         )
-    jl = read_log(log, fmt, topic=topic, command_topic=command_topic, target_topic=target_topic)
+    jl = read_log(
+        log,
+        fmt,
+        topic=topic,
+        command_topic=command_topic,
+        target_topic=target_topic,
+        joints=joints,
+    )
     rec, rate = build_recording(
         jl,
         primitive=primitive,
@@ -640,6 +668,13 @@ def import_log(
         sg_window=sg_window,
         sg_order=sg_order,
     )
+    if jl.format in ("rosbag", "mcap"):
+        from prioctl.io.ros import DEFAULT_COMMAND_TOPIC, DEFAULT_TARGET_TOPIC
+
+        if jl.qdd is not None:
+            rec.provenance["import_command_topic"] = command_topic or DEFAULT_COMMAND_TOPIC
+        if jl.xdd is not None:
+            rec.provenance["import_target_topic"] = target_topic or DEFAULT_TARGET_TOPIC
     teacher = TeacherSettings(
         metric=pre.record.metric,
         rcond=TEACHER_RCOND,
@@ -650,7 +685,15 @@ def import_log(
         kd_null=pre.kd_null,
     )
     if out.exists() and append:
+        from prioctl.io.demos import load_demos
+        from prioctl.recorder import _check_tasks_compatible
+
+        with load_demos(out) as d:
+            have = float(d.teacher["control_rate"])
+        if abs(have - rate) <= RATE_TOL * have:  # a log's median step jitters: the file's rate
+            teacher = dataclasses.replace(teacher, control_rate=have)
         check_append_target(out, pre, (primitive,), overwrite, teacher)
+        _check_tasks_compatible(out, pre, (primitive,))
     else:
         append = False
     return write_demos(out, {primitive: rec}, preset=pre, teacher=teacher, append=append)

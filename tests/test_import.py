@@ -583,3 +583,119 @@ def test_csv_reader_fuzz(tmp_path_factory: pytest.TempPathFactory) -> None:
 
     assert hypothesis is not None
     check()
+
+
+# -- what real logs do -------------------------------------------------------------------------
+
+
+def test_a_dropped_sample_is_bridged_not_differentiated_across(rec: Path, tmp_path: Path) -> None:
+    """One message missing in a positions-only log: the run is resampled onto an even grid
+    for the filter, so the accelerations next to the hole stay as good as elsewhere."""
+    export_demos(rec, tmp_path / "logs", fmt="csv", fields=(), primitives=["hit"])
+    full = read_csv(tmp_path / "logs" / "hit.csv")
+    keep = np.r_[0:300, 301 : full.n_samples]
+    holed = full.subset(keep)
+    write_csv(holed, tmp_path / "holed.csv")
+    a = import_log(tmp_path / "logs" / "hit.csv", tmp_path / "a.h5", primitive="hit")
+    b = import_log(tmp_path / "holed.csv", tmp_path / "b.h5", primitive="hit")
+    with load_demos(a) as da, load_demos(b) as db, load_demos(rec) as dr:
+        assert int(db["hit"].attrs["import_resampled_runs"]) == 1
+        assert int(da["hit"].attrs["import_resampled_runs"]) == 0
+        u_true = np.asarray(dr["hit"].u)[keep]
+        ua, ub = np.asarray(da["hit"].u)[keep], np.asarray(db["hit"].u)
+        near = slice(290, 310)  # around the hole
+        err_a = np.sqrt(np.mean((ua[near] - u_true[near]) ** 2))
+        err_b = np.sqrt(np.mean((ub[near] - u_true[near]) ** 2))
+        scale = np.sqrt(np.mean(u_true**2))
+        assert err_b < 2 * err_a + 0.02 * scale
+
+
+def test_append_a_second_log_with_jittered_time(rec: Path, tmp_path: Path) -> None:
+    export_demos(rec, tmp_path / "logs", fmt="csv", primitives=["hit", "move"])
+    out = import_log(tmp_path / "logs" / "hit.csv", tmp_path / "d.h5", primitive="hit")
+    log = read_csv(tmp_path / "logs" / "move.csv")
+    rng = np.random.default_rng(0)
+    log.t = log.t + rng.uniform(-4e-4, 4e-4, log.n_samples)  # 0.4 ms of jitter, still sorted
+    write_csv(log, tmp_path / "move_jitter.csv")
+    import_log(tmp_path / "move_jitter.csv", out, primitive="move", append=True)
+    with load_demos(out) as d:
+        assert d.primitives == ("hit", "move")
+        assert float(d.teacher["control_rate"]) == pytest.approx(500.0, rel=1e-9)
+    # another preset's primitive cannot be appended
+    with pytest.raises(PrioctlError, match=r"does not trace|another robot|preset"):
+        import_log(
+            tmp_path / "logs" / "hit.csv", out, primitive="height", preset="bouncing5", append=True
+        )
+
+
+def test_joints_option_ignores_other_joints(rec: Path, tmp_path: Path) -> None:
+    export_demos(rec, tmp_path / "logs", fmt="csv", primitives=["hit"])
+    log = read_csv(tmp_path / "logs" / "hit.csv")
+    n = log.n_samples
+    extra = np.full((n, 2), np.nan)  # two finger joints with NaN torques
+
+    def widen(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.concatenate([a, np.zeros((n, 2))], axis=1)
+
+    wide = JointLog(
+        path=log.path,
+        format="csv",
+        t=log.t,
+        joints=(*log.joints, "finger1", "finger2"),
+        q=widen(log.q),  # type: ignore[arg-type]
+        qd=widen(log.qd),
+        qdd=widen(log.qdd),
+        tau=np.concatenate([log.tau, extra], axis=1),  # type: ignore[list-item]
+        targets=log.targets,
+        xdd=log.xdd,
+    )
+    write_csv(wide, tmp_path / "wide.csv")
+    seg = tmp_path / "logs" / "hit.segments.csv"
+    with pytest.raises(PrioctlError, match=r"finger1|tau_finger1"):
+        import_log(tmp_path / "wide.csv", tmp_path / "x.h5", primitive="hit", segments=seg)
+    names = list(log.joints)
+    a = import_log(
+        tmp_path / "wide.csv", tmp_path / "a.h5", primitive="hit", segments=seg, joints=names
+    )
+    with load_demos(a) as da, load_demos(rec) as dr:
+        np.testing.assert_array_equal(da["hit"].u, dr["hit"].u)
+    with pytest.raises(PrioctlError, match="named twice"):
+        import_log(
+            tmp_path / "wide.csv",
+            tmp_path / "y.h5",
+            primitive="hit",
+            joints=[names[0], *names[:-1]],
+        )
+    assert not (tmp_path / "y.h5").exists()
+
+
+def test_bag_with_more_joints_than_the_robot(rec: Path, tmp_path: Path) -> None:
+    """A JointState with the arm and two fingers, commands for all nine joints: --joints
+    picks the arm's seven, the fingers are neither read nor required."""
+    pytest.importorskip("mcap_ros2")
+    from prioctl.io.ros import write_mcap
+
+    export_demos(rec, tmp_path / "logs", fmt="csv", primitives=["hit"])
+    log = read_csv(tmp_path / "logs" / "hit.csv")
+    n = log.n_samples
+
+    def widen(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.concatenate([a, np.ones((n, 2))], axis=1)
+
+    wide = JointLog(
+        path=log.path,
+        format="mcap",
+        t=log.t,
+        joints=(*log.joints, "finger1", "finger2")[::-1],
+        q=widen(log.q)[:, ::-1],  # type: ignore[index]
+        qd=widen(log.qd)[:, ::-1],  # type: ignore[index]
+        qdd=widen(log.qdd)[:, ::-1],  # type: ignore[index]
+        tau=widen(log.tau)[:, ::-1],  # type: ignore[index]
+        targets=log.targets,
+        xdd=log.xdd,
+    )
+    write_mcap(wide, tmp_path / "wide.mcap")
+    got = read_log(tmp_path / "wide.mcap", joints=list(log.joints))
+    assert got.joints == log.joints
+    for key in ("q", "qd", "qdd", "tau"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(log, key), err_msg=key)

@@ -24,10 +24,10 @@ numbers (finite, time increasing) and names the sample where a check fails.
 from __future__ import annotations
 
 import csv
-import io
+import dataclasses
 import os
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -286,66 +286,77 @@ def check_log(log: JointLog) -> None:
 
 
 def read_csv(path: str | os.PathLike[str]) -> JointLog:
-    """Read a CSV log (module docstring).  Raises :class:`LogError` naming the line."""
+    """Read a CSV log (module docstring).  Raises :class:`LogError` naming the line.
+
+    The file is parsed line by line into a flat float64 buffer (8 bytes per value, about
+    the size of the text), so a long log does not need many times its size in memory.
+    """
+    from array import array
+
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise LogError(f"cannot read {p}: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise LogError(f"{p}: not UTF-8 text (byte {exc.start}); is it a CSV file?") from None
-    if "\x00" in text:
-        raise LogError(f"{p}: holds NUL bytes; not a CSV text file")
     header: list[str] | None = None
     header_line = 0
-    rows: list[list[float]] = []
-    lines: list[int] = []
+    values = array("d")
+    lines = array("q")
+    lineno = 0
     try:
-        reader = csv.reader(io.StringIO(text, newline=""), strict=True)
-        for fields in reader:
-            lineno = reader.line_num
-            if not fields or (len(fields) == 1 and not fields[0].strip()):
-                continue
-            if fields[0].lstrip().startswith("#"):
-                continue
-            if header is None:
-                header = [f.strip() for f in fields]
-                header_line = lineno
-                empty = [k + 1 for k, h in enumerate(header) if not h]
-                if empty:
-                    raise LogError(f"{p}: line {lineno}: header column {empty[0]} has no name")
-                dup = sorted({h for h in header if header.count(h) > 1})
-                if dup:
-                    raise LogError(f"{p}: line {lineno}: column {dup[0]!r} appears twice")
-                continue
-            if len(fields) != len(header):
-                raise LogError(
-                    f"{p}: line {lineno}: {len(fields)} values, the header (line "
-                    f"{header_line}) names {len(header)} columns"
-                )
-            row: list[float] = []
-            for k, cell in enumerate(fields):
-                try:
-                    row.append(float(cell))
-                except ValueError:
+        with open(p, encoding="utf-8-sig", newline="") as fh:
+            reader = csv.reader(fh, strict=True)
+            for fields in reader:
+                lineno = reader.line_num
+                if not fields or (len(fields) == 1 and not fields[0].strip()):
+                    continue
+                if fields[0].lstrip().startswith("#"):
+                    continue
+                if header is None:
+                    header = [f.strip() for f in fields]
+                    header_line = lineno
+                    empty = [k + 1 for k, h in enumerate(header) if not h]
+                    if empty:
+                        raise LogError(f"{p}: line {lineno}: header column {empty[0]} has no name")
+                    dup = sorted({h for h in header if header.count(h) > 1})
+                    if dup:
+                        raise LogError(f"{p}: line {lineno}: column {dup[0]!r} appears twice")
+                    continue
+                if len(fields) != len(header):
                     raise LogError(
-                        f"{p}: line {lineno}: column {header[k]!r} holds {cell.strip()[:40]!r},"
-                        " not a number"
+                        f"{p}: line {lineno}: {len(fields)} values, the header (line "
+                        f"{header_line}) names {len(header)} columns"
+                    )
+                try:
+                    values.extend(map(float, fields))
+                except ValueError:
+                    k = next(k for k, c in enumerate(fields) if not _is_float(c))
+                    raise LogError(
+                        f"{p}: line {lineno}: column {header[k]!r} holds "
+                        f"{fields[k].strip()[:40]!r}, not a number"
                     ) from None
-            rows.append(row)
-            lines.append(lineno)
+                lines.append(lineno)
+    except OSError as exc:
+        raise LogError(f"cannot read {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise LogError(
+            f"{p}: not UTF-8 text (after line {lineno}, byte {exc.start} of a block); "
+            "is it a CSV file?"
+        ) from None
     except csv.Error as exc:
-        raise LogError(f"{p}: not a readable CSV file ({exc})") from None
+        raise LogError(f"{p}: line {lineno + 1}: not readable as CSV ({exc})") from None
     if header is None:
         raise LogError(f"{p}: no header line naming the columns (t, q_<joint>, …)")
-    if not rows:
+    if not lines:
         raise LogError(f"{p}: no samples after the header (line {header_line})")
-    data = np.array(rows, dtype=np.float64)
-    line_of = np.array(lines)
+    data = np.frombuffer(values, dtype=np.float64).reshape(len(lines), len(header))
+    line_of = np.frombuffer(lines, dtype=np.int64)
     cols = {h: data[:, k] for k, h in enumerate(header)}
     return from_columns(cols, path=p, fmt="csv", where=lambda i: f"line {int(line_of[i])}")
+
+
+def _is_float(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
 
 
 def write_csv(log: JointLog, path: str | os.PathLike[str], *, comment: str = "") -> None:
@@ -422,6 +433,7 @@ def read_log(
     topic: str | None = None,
     command_topic: str | None = None,
     target_topic: str | None = None,
+    joints: Sequence[str] | None = None,
 ) -> JointLog:
     """Read a log in any supported format and check its numbers (:func:`check_log`).
 
@@ -433,6 +445,8 @@ def read_log(
             (default ``/joint_commands``, used when present).
         target_topic: bags: desired task accelerations (default ``/task_targets``, used
             when present).
+        joints: keep only these joints of the log, in this order (the others are not
+            read or checked); default: every joint.
     """
     p = Path(path)
     if not p.exists():
@@ -440,6 +454,10 @@ def read_log(
     kind = log_format(p, fmt)
     if kind in ("csv", "npz") and (topic or command_topic or target_topic):
         raise LogError(f"{p}: topics apply to ROS bags and MCAP, not to {kind} logs")
+    if joints is not None:
+        dup = sorted({j for j in joints if list(joints).count(j) > 1})
+        if dup:
+            raise LogError(f"joint {dup[0]!r} is named twice in --joints")
     if kind == "csv":
         log = read_csv(p)
     elif kind == "npz":
@@ -448,9 +466,36 @@ def read_log(
         from prioctl.io import ros
 
         reader = ros.read_rosbag if kind == "rosbag" else ros.read_mcap
-        log = reader(p, topic=topic, command_topic=command_topic, target_topic=target_topic)
+        log = reader(
+            p, topic=topic, command_topic=command_topic, target_topic=target_topic, joints=joints
+        )
+    if joints is not None:
+        log = select_joints(log, joints)
     check_log(log)
     return log
+
+
+def select_joints(log: JointLog, joints: Sequence[str]) -> JointLog:
+    """The log reduced to ``joints``, in that order (named as in the log)."""
+    from prioctl.errors import UnknownNameError
+
+    where = f"{log.path}" + (f" ({log.topic})" if log.topic else "")
+    for n in joints:
+        if n not in log.joints:
+            raise UnknownNameError("joint", n, log.joints, where=f"{where} (--joints)")
+    idx = [log.joints.index(n) for n in joints]
+
+    def cols(a: FloatArray | None) -> FloatArray | None:
+        return None if a is None else np.ascontiguousarray(a[:, idx])
+
+    return dataclasses.replace(
+        log,
+        joints=tuple(joints),
+        q=np.ascontiguousarray(log.q[:, idx]),
+        qd=cols(log.qd),
+        qdd=cols(log.qdd),
+        tau=cols(log.tau),
+    )
 
 
 def write_log(log: JointLog, path: str | os.PathLike[str], fmt: str, *, comment: str = "") -> None:

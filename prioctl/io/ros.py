@@ -134,6 +134,10 @@ class _Topic:
 
     name: str
     msgs: list[tuple[int, Any]]
+    orig: list[int] | None = None  # each message's index on the topic, when some were skipped
+
+    def index(self, k: int) -> int:
+        return k if self.orig is None else self.orig[k]
 
 
 def _stamp(msg: Any, log_ns: int) -> int:
@@ -176,6 +180,67 @@ def _order(
     )
 
 
+def _select_joint_states(path: Path, topic: _Topic, wanted: tuple[str, ...]) -> _Topic:
+    """The messages naming every joint of ``wanted`` (others, such as a gripper's own
+    JointState on the same topic, are skipped with a warning), reduced to those joints in
+    that order; ``orig`` keeps each kept message's index on the topic."""
+    if len(set(wanted)) != len(wanted):
+        dup = sorted({j for j in wanted if wanted.count(j) > 1})
+        raise LogError(f"{path}: joint name(s) {', '.join(dup)} wanted more than once")
+    kept: list[tuple[int, Any]] = []
+    orig: list[int] = []
+    seen: set[str] = set()
+    for k, (log_ns, msg) in enumerate(topic.msgs):
+        names = [str(x) for x in msg.name]
+        seen.update(names)
+        if not all(w in names for w in wanted):
+            continue
+        pos = [names.index(w) for w in wanted]
+        where = f"message {k} on {topic.name}"
+        vals = {}
+        for key in ("position", "velocity", "effort"):
+            v = _f64(getattr(msg, key))
+            if v.size not in (0, len(names)) or (key == "position" and v.size != len(names)):
+                raise LogError(
+                    f"{path}: {where}: {v.size} {key} values for {len(names)} joint names"
+                )
+            vals[key] = v[pos] if v.size else v
+        kept.append((log_ns, _Selected(msg.header, list(wanted), **vals)))
+        orig.append(k)
+    if not kept:
+        missing = [w for w in wanted if w not in seen]
+        what = (
+            f"no message names joint {missing[0]!r}"
+            if missing
+            else "no message names all of them together"
+        )
+        raise LogError(
+            f"{path}: {topic.name}: {what} (wanted {', '.join(wanted)}; the topic names "
+            f"{', '.join(sorted(seen)) or 'none'})"
+        )
+    if len(kept) < len(topic.msgs):
+        warnings.warn(
+            f"{path}: skipped {len(topic.msgs) - len(kept)} of {len(topic.msgs)} messages on "
+            f"{topic.name} that do not name every wanted joint (another device's states?)",
+            RuntimeWarning,
+            stacklevel=5,
+        )
+    out = _Topic(topic.name, kept)
+    out.orig = orig
+    return out
+
+
+@dataclass
+class _Selected:
+    """A JointState reduced to the wanted joints."""
+
+    header: Any
+    name: list[str]
+    position: Any
+    velocity: Any
+    effort: Any
+
+
 def _joint_states(
     path: Path, topic: _Topic
 ) -> tuple[list[int], tuple[str, ...], FloatArray, FloatArray | None, FloatArray | None]:
@@ -187,7 +252,7 @@ def _joint_states(
     rows: dict[str, list[FloatArray]] = {"position": [], "velocity": [], "effort": []}
     n = 0
     for k, (log_ns, msg) in enumerate(topic.msgs):
-        where = f"message {k} on {topic.name}"
+        where = f"message {topic.index(k)} on {topic.name}"
         names = [str(x) for x in msg.name]
         if k == 0:
             joints = tuple(names)
@@ -225,8 +290,8 @@ def _joint_states(
             k = have.index(False)
             first = have.index(True)
             raise LogError(
-                f"{path}: message {k} on {topic.name} has no {key} although message "
-                f"{first} has; give {key} in every message or in none"
+                f"{path}: message {topic.index(k)} on {topic.name} has no {key} although "
+                f"message {topic.index(first)} has; give {key} in every message or in none"
             )
         out[key] = np.ascontiguousarray(np.vstack(rows[key]))
     q = np.ascontiguousarray(np.vstack(rows["position"]))
@@ -234,7 +299,7 @@ def _joint_states(
 
 
 def _trajectory(
-    path: Path, topic: _Topic, names: tuple[str, ...] | None, what: str
+    path: Path, topic: _Topic, names: tuple[str, ...] | None, what: str, subset: bool = False
 ) -> tuple[NDArray[np.int64], tuple[str, ...], FloatArray]:
     """Stamps [ns] (sorted), names and accelerations (rows in stamp order) of a
     JointTrajectory topic; ``names`` (if given) fixes the names every message must have."""
@@ -252,7 +317,10 @@ def _trajectory(
             if len(set(names)) != len(names):
                 dup = sorted({j for j in names if names.count(j) > 1})
                 raise LogError(f"{path}: {where}: name(s) {', '.join(dup)} appear more than once")
-        perm = _order(path, where, have, names, what)
+        if subset and all(n in have for n in names):  # only the wanted joints count
+            perm: list[int] | None = [have.index(n) for n in names]
+        else:
+            perm = _order(path, where, have, names, what)
         points = list(msg.points)
         if len(points) != 1:
             raise LogError(
@@ -277,10 +345,14 @@ def _assemble(
     topic: str,
     command_topic: str,
     target_topic: str,
+    joints: Sequence[str] | None = None,
 ) -> JointLog:
-    """The JointLog of the decoded topics (None: the optional topic is absent)."""
+    """The JointLog of the decoded topics (None: the optional topic is absent); with
+    ``joints``, only those joints (messages lacking one are skipped)."""
     js = topics[topic]
     assert js is not None
+    if joints is not None:
+        js = _select_joint_states(path, js, tuple(joints))
     stamps, joints, q, qd, tau = _joint_states(path, js)
     t_ns = np.asarray(stamps, dtype=np.int64)
     index = np.arange(len(stamps))
@@ -290,7 +362,7 @@ def _assemble(
         tp = topics.get(name)
         if tp is None:
             continue
-        c_ns, c_names, values = _trajectory(path, tp, names, what)
+        c_ns, c_names, values = _trajectory(path, tp, names, what, subset=names is not None)
         # zero-order hold: the latest message stamped at or before each sample
         latest = np.searchsorted(c_ns, t_ns, side="right") - 1
         before = latest < 0
@@ -330,7 +402,7 @@ def _assemble(
         xdd = np.ascontiguousarray(values[latest[idx]])
     # ns / 10**9 of Python ints: correctly rounded, also for ns beyond 2**53 (epoch stamps)
     t = np.array([ns / _NS for ns in t_ns[idx].tolist()], dtype=np.float64)
-    kept = idx.copy()
+    kept = np.array([js.index(int(i)) for i in idx], dtype=np.int64)
     return JointLog(
         path=path,
         format=fmt,
@@ -416,6 +488,7 @@ def read_rosbag(
     topic: str | None = None,
     command_topic: str | None = None,
     target_topic: str | None = None,
+    joints: Sequence[str] | None = None,
 ) -> JointLog:
     """Read a joint-space log from a ROS 1 ``.bag`` file or a ROS 2 bag folder.
 
@@ -431,6 +504,9 @@ def read_rosbag(
             joint accelerations (default ``/joint_commands``; qdd is None when the default
             topic is absent).
         target_topic: its topic of desired task accelerations (default ``/task_targets``).
+        joints: read only these joints, in this order: messages on ``topic`` that do not
+            name all of them (another device's JointState) are skipped with a warning,
+            and commands need only name these (default: every joint of the first message).
 
     Returns:
         The log, not yet checked (:func:`~prioctl.io.logs.check_log`).
@@ -488,7 +564,7 @@ def read_rosbag(
         raise _damaged(p, what, exc) from None
     except Exception as exc:
         raise _damaged(p, what, exc) from None
-    return _assemble(p, "rosbag", found, js, cmd, tgt)
+    return _assemble(p, "rosbag", found, js, cmd, tgt, joints)
 
 
 def _check_sqlite_size(path: Path, db: Path) -> None:
@@ -546,6 +622,7 @@ def read_mcap(
     topic: str | None = None,
     command_topic: str | None = None,
     target_topic: str | None = None,
+    joints: Sequence[str] | None = None,
 ) -> JointLog:
     """Read a joint-space log from a standalone MCAP file of ROS 2 (CDR) messages.
 
@@ -667,7 +744,7 @@ def read_mcap(
     for name, items in merged.items():
         items.sort(key=lambda x: (x[0], x[1]))  # log-time order (stable per channel)
         found[name] = _Topic(name, [(ns, m) for ns, _, m in items])
-    return _assemble(p, "mcap", found, js, cmd, tgt)
+    return _assemble(p, "mcap", found, js, cmd, tgt, joints)
 
 
 def _check_mcap_summary(
