@@ -63,6 +63,7 @@ if TYPE_CHECKING:
 SG_ORDER = 3
 SG_WINDOW_SECONDS = 0.03  # default window: the odd sample count nearest 30 ms
 GAP_FACTOR = 5.0  # a time step above this × the median step splits the log into runs
+TORQUE_CONSISTENCY = 0.5  # warn above this RMS disagreement of torque and velocity
 RATE_TOL = 0.02  # appending: a log within 2 % of the file's control rate has the same rate
 EVEN_TOL = 0.01  # a run whose steps stay within 1 % of their median is evenly sampled
 PAUSE_SPEED = 0.05  # pause: task speed below this fraction of its 95th percentile ...
@@ -195,6 +196,35 @@ def _check_velocity_units(log: JointLog, runs: list[tuple[int, int]]) -> None:
                 f"{log.path}: qd_{name} is {gain:.1f} × the derivative of q_{name}: it looks "
                 "like degrees per second; prioctl reads rad/s: convert with numpy.deg2rad"
             )
+
+
+def _check_torque_consistency(
+    log: JointLog,
+    u: FloatArray,
+    qd: FloatArray,
+    runs: list[tuple[int, int]],
+    window: int,
+    order: int,
+) -> None:
+    """Warn when the accelerations from the logged torques disagree with the derivative of
+    the velocities: an effort that is not the joint torque of the model (gravity
+    compensated, motor side, other units) gives wrong demonstrations without an error."""
+    if any(b - a < window for a, b in runs):
+        return
+    ref, _ = _savgol(qd, log.t, runs, window, order, 1)
+    scale = float(np.sqrt(np.mean(ref * ref)))
+    if scale <= 0:
+        return
+    rel = float(np.sqrt(np.mean((u - ref) ** 2))) / scale
+    if rel > TORQUE_CONSISTENCY:
+        warnings.warn(
+            f"{log.path}: the accelerations from the logged torques through the robot's "
+            f"dynamics differ from the derivative of the velocities by {rel:.0%} (RMS); is "
+            "tau the joint torque of this model in N m (not gravity-compensated, not "
+            "motor-side)?",
+            RuntimeWarning,
+            stacklevel=4,
+        )
 
 
 def _runs(t: FloatArray) -> list[tuple[int, int]]:
@@ -417,6 +447,7 @@ def build_recording(
         for i in range(n):
             u[i] = robot.forward_dynamics(q[i], qd[i], log.tau[i])
         acc_source = "torque"
+        _check_torque_consistency(log, u, qd, runs, window, sg_order)
     elif log.qd is not None:
         (u, resampled), acc_source = _savgol(log.qd, log.t, runs, window, sg_order, 1), "savgol"
     else:

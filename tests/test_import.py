@@ -699,3 +699,18 @@ def test_bag_with_more_joints_than_the_robot(rec: Path, tmp_path: Path) -> None:
     assert got.joints == log.joints
     for key in ("q", "qd", "qdd", "tau"):
         np.testing.assert_array_equal(getattr(got, key), getattr(log, key), err_msg=key)
+
+
+def test_torques_that_are_not_the_model_s_are_warned_about(rec: Path, tmp_path: Path) -> None:
+    export_demos(rec, tmp_path / "logs", fmt="csv", fields=("qd", "tau"), primitives=["hit"])
+    seg = tmp_path / "logs" / "hit.segments.csv"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        import_log(tmp_path / "logs" / "hit.csv", tmp_path / "a.h5", primitive="hit", segments=seg)
+    assert not [w for w in caught if "logged torques" in str(w.message)]
+    log = read_csv(tmp_path / "logs" / "hit.csv")
+    assert log.tau is not None
+    log.tau = log.tau * 0.5  # e.g. a driver reporting half the joint torque
+    write_csv(log, tmp_path / "half.csv")
+    with pytest.warns(RuntimeWarning, match=r"logged torques .* differ .* by \d+%"):
+        import_log(tmp_path / "half.csv", tmp_path / "b.h5", primitive="hit", segments=seg)
