@@ -6,6 +6,12 @@ reference that the tests hold it equal to:
 
 - :func:`site_task_rows`  ↔ ``SiteQuantities.from_kinematics`` + ``TaskStack.evaluate``
 - :func:`min_norm_solve`  ↔ ``PrioritizedTeacher._recursive`` (when no task is in conflict)
+- :func:`site_rows_from_joint` ↔ Pinocchio's frame functions (``Robot.site_kinematics``)
+  + :func:`site_task_rows`, to the bit
+- :func:`teacher_tick` ↔ ``nullspace_control`` + ``PrioritizedTeacher.solve_stacked``
+  (identity metric), to the bit
+- :func:`clip_to_ctrl`, :func:`loop_clip` ↔ :func:`clip_in_place` + writing the controls
+- ``loop_*``: the same on one ``TeacherLoop``'s packed buffer
 
 Only the modules on the control path import this one (numba is not needed by
 ``import prioctl``).
@@ -249,3 +255,210 @@ def dmp_rk4_steps(
         k_out[0, d] = kx1[d]
         k_out[1, d] = kv1[d]
     return s
+
+
+@_JIT
+def _rot(r, x0, x1, x2, i):
+    """Row i of R x for a 3×3 R, summed in the order Eigen evaluates Pinocchio's products
+    (rows 0 and 1 as one SSE2 packet, left to right; row 2 alone, right pair first), so that
+    the result is Pinocchio's to the bit."""
+    if i < 2:
+        return (r[i, 0] * x0 + r[i, 1] * x1) + r[i, 2] * x2
+    return r[i, 0] * x0 + (r[i, 1] * x1 + r[i, 2] * x2)
+
+
+@_JIT
+def site_rows_from_joint(rot, trans, vel, acc, jac_world, consts, rows, out):
+    """Task rows of a site straight from Pinocchio's joint data (in place into ``out``).
+
+    Inputs are views of the Pinocchio data after ``forwardKinematics(q, q̇, 0)`` and
+    ``computeJointJacobians``: the parent joint's placement ``rot`` (3, 3), ``trans`` (3,),
+    its velocity ``vel`` and acceleration ``acc`` (6,) [linear; angular] in the joint frame,
+    and the world joint Jacobians ``jac_world`` (6, nv).  ``consts`` is the site's placement
+    in the joint (rotation row-major (9,), translation (3,)) followed by the (nv,) support
+    mask (1.0 where the column moves the site).  ``out`` (3M + M nv,) receives
+    [x; ẋ; J̇q̇; J row-major] of the ``rows`` (see :func:`site_task_rows`).
+
+    The frame quantities are Pinocchio's ``updateFramePlacement``, ``getFrameVelocity``,
+    ``getFrameJacobian`` and ``getFrameClassicalAcceleration`` (LOCAL_WORLD_ALIGNED), the
+    same formulas in the same order (``pinocchio/src/algorithm/frames.hxx``,
+    ``jacobian.hxx``); the tests hold them to Pinocchio's own calls.
+    """
+    nv = jac_world.shape[1]
+    m = rows.shape[0]
+    tp0, tp1, tp2 = consts[9], consts[10], consts[11]
+    pose = np.empty((4, 4))
+    for j in range(3):  # oMf = oMi * placement: R Rp, t + R tp
+        for i in range(3):
+            pose[i, j] = _rot(rot, consts[j], consts[3 + j], consts[6 + j], i)
+    for i in range(3):
+        pose[i, 3] = trans[i] + _rot(rot, tp0, tp1, tp2, i)
+    # LOCAL_WORLD_ALIGNED velocity: R (v + ω × tp), R ω
+    w0, w1, w2 = vel[3], vel[4], vel[5]
+    l0 = vel[0] + (w1 * tp2 - w2 * tp1)
+    l1 = vel[1] + (w2 * tp0 - w0 * tp2)
+    l2 = vel[2] + (w0 * tp1 - w1 * tp0)
+    b0, b1, b2 = acc[3], acc[4], acc[5]
+    m0 = acc[0] + (b1 * tp2 - b2 * tp1)
+    m1 = acc[1] + (b2 * tp0 - b0 * tp2)
+    m2 = acc[2] + (b0 * tp1 - b1 * tp0)
+    v_f = np.empty(6)
+    a_f = np.empty(6)
+    for i in range(3):
+        v_f[i] = _rot(rot, l0, l1, l2, i)
+        v_f[3 + i] = _rot(rot, w0, w1, w2, i)
+        a_f[i] = _rot(rot, m0, m1, m2, i)
+        a_f[3 + i] = _rot(rot, b0, b1, b2, i)
+    # classical acceleration: linear += ω × v
+    a_f[0] += v_f[4] * v_f[2] - v_f[5] * v_f[1]
+    a_f[1] += v_f[5] * v_f[0] - v_f[3] * v_f[2]
+    a_f[2] += v_f[3] * v_f[1] - v_f[4] * v_f[0]
+    # LOCAL_WORLD_ALIGNED Jacobian: J_lin − p × J_ω on the supporting columns, 0 elsewhere
+    p0, p1, p2 = pose[0, 3], pose[1, 3], pose[2, 3]
+    j_f = np.empty((6, nv))
+    for c in range(nv):
+        if consts[12 + c] != 0.0:
+            o0, o1, o2 = jac_world[3, c], jac_world[4, c], jac_world[5, c]
+            j_f[0, c] = jac_world[0, c] - (p1 * o2 - p2 * o1)
+            j_f[1, c] = jac_world[1, c] - (p2 * o0 - p0 * o2)
+            j_f[2, c] = jac_world[2, c] - (p0 * o1 - p1 * o0)
+            j_f[3, c] = o0
+            j_f[4, c] = o1
+            j_f[5, c] = o2
+        else:
+            for r in range(6):
+                j_f[r, c] = 0.0
+    site_task_rows(
+        pose,
+        v_f,
+        j_f,
+        a_f,
+        rows,
+        out[:m],
+        out[m : 2 * m],
+        out[3 * m : 3 * m + m * nv].reshape((m, nv)),
+        out[2 * m : 3 * m],
+    )
+
+
+@_JIT
+def teacher_tick(jac, drift, gains, thresh, out, q, qd, xdd, xi, use_xi):
+    """u₀ and the teacher's u for one tick, when the stacked fast path is exact.
+
+    ``jac`` (M, nv) and ``drift`` (M,) are the stacked task rows, ``xdd`` the desired task
+    accelerations (M,), ``gains`` [q₀; K_P; K_D] (3 nv,).  Writes ``out`` = [u₀; u]
+    (2 nv,): u₀ = −K_D q̇ − K_P (q − q₀) and u = u₀ + v, v from :func:`min_norm_solve` on
+    b = (ẍ − J̇q̇) − J u₀ — the arithmetic of ``nullspace_control`` and of
+    ``PrioritizedTeacher.solve_stacked`` (identity metric), J u₀ by the same BLAS call as
+    NumPy's ``@``.  Returns False when the fast path does not apply (u₀ is written anyway;
+    the caller falls back to the recursion).
+    """
+    nv = q.shape[0]
+    m = xdd.shape[0]
+    for i in range(nv):
+        out[i] = -gains[2 * nv + i] * qd[i] - gains[nv + i] * (q[i] - gains[i])
+    if m == 0 or m > nv:
+        return False
+    u0 = np.empty(nv)
+    for i in range(nv):
+        u0[i] = out[i]
+    ju = np.dot(np.ascontiguousarray(jac), u0)
+    b = np.empty(m)
+    for i in range(m):
+        b[i] = (xdd[i] - drift[i]) - ju[i]
+    v = np.empty(nv)
+    if not min_norm_solve(jac, b, xi, use_xi, thresh, v):
+        return False
+    for i in range(nv):
+        out[nv + i] = u0[i] + v[i]
+    return True
+
+
+@_JIT
+def clip_to_ctrl(tau, limit, ctrl, index, out):
+    """``out`` = τ clipped to ±limit, also written to ``ctrl[index]``; True when clipped."""
+    clipped = False
+    for i in range(tau.shape[0]):
+        t = tau[i]
+        if t > limit[i]:
+            t = limit[i]
+            clipped = True
+        elif t < -limit[i]:
+            t = -limit[i]
+            clipped = True
+        out[i] = t
+        ctrl[index[i]] = t
+    return clipped
+
+
+# -- one control loop's buffers in one array (fewer arguments per call: each array argument
+# costs the dispatcher ~0.1 µs, a tenth of a kernel's own work here) --------------------------
+#
+# buf = [m, nv, thresh | site consts (12 + nv) | rows (m) | gains (3 nv) | torque limit (nv)
+#        | actuator index (nv) | task rows [x; ẋ; J̇q̇; J] (m (3 + nv)) | [u₀; u] (2 nv)]
+# (the integers are stored as floats, exactly).
+
+
+@_JIT
+def loop_offsets(buf):
+    """Start of each block of a loop buffer (see the layout above)."""
+    m = int(buf[0])
+    nv = int(buf[1])
+    consts = 3
+    rows = consts + 12 + nv
+    gains = rows + m
+    limit = gains + 3 * nv
+    index = limit + nv
+    ws = index + nv
+    out = ws + m * (3 + nv)
+    return m, nv, consts, rows, gains, limit, index, ws, out
+
+
+@_JIT
+def loop_rows(rot, trans, vel, acc, jac_world, buf):
+    """:func:`site_rows_from_joint` with the constants and the output in the loop buffer."""
+    m, nv, c, r, _, _, _, w, _ = loop_offsets(buf)
+    rows = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        rows[k] = int(buf[r + k])
+    site_rows_from_joint(
+        rot, trans, vel, acc, jac_world, buf[c : c + 12 + nv], rows, buf[w : w + m * (3 + nv)]
+    )
+
+
+@_JIT
+def loop_solve(buf, q, qd, xdd, xi, use_xi):
+    """:func:`teacher_tick` on the loop buffer's task rows, into its [u₀; u]."""
+    m, nv, _, _, g, _, _, w, o = loop_offsets(buf)
+    return teacher_tick(
+        buf[w + 3 * m : w + 3 * m + m * nv].reshape((m, nv)),
+        buf[w + 2 * m : w + 3 * m],
+        buf[g : g + 3 * nv],
+        buf[2],
+        buf[o : o + 2 * nv],
+        q,
+        qd,
+        xdd,
+        xi,
+        use_xi,
+    )
+
+
+@_JIT
+def loop_clip(tau, buf, ctrl):
+    """Clip τ in place to the loop buffer's limits and write it to ``ctrl`` at its actuator
+    indices (:func:`clip_to_ctrl`); True when clipped."""
+    _, nv, _, _, _, lim, idx, _, _ = loop_offsets(buf)
+    clipped = False
+    for i in range(nv):
+        t = tau[i]
+        limit = buf[lim + i]
+        if t > limit:
+            t = limit
+            clipped = True
+        elif t < -limit:
+            t = -limit
+            clipped = True
+        tau[i] = t
+        ctrl[int(buf[idx + i])] = t
+    return clipped

@@ -247,7 +247,7 @@ def record_primitive(
     """Demonstrate one primitive for ``seconds`` of simulated time (see module docstring)."""
     from prioctl.primitives import Primitive
     from prioctl.tasks import TaskStack
-    from prioctl.teacher import PrioritizedTeacher, SmoothNoise, nullspace_control
+    from prioctl.teacher import PrioritizedTeacher, SmoothNoise, TeacherLoop
 
     active = preset.primitive(name)
     order = (name, *(n for n in preset.primitive_names if n != name))  # priority, highest first
@@ -262,10 +262,14 @@ def record_primitive(
     xi = SmoothNoise(nv, noise, rng, f_min=band[0], f_max=band[1])(grid)  # (n, nv)
 
     sim.reset(preset.q0, np.zeros(nv), ball_pos=_FAR_AWAY, ball_vel=np.zeros(3))
-    home = stack.evaluate_kinematics(robot.site_kinematics(preset.q0, np.zeros(nv))).x
+    home = stack.evaluate_state(robot, preset.q0, np.zeros(nv)).x
+    # the control loop (one Pinocchio pass and compiled kernels per tick; its arrays are
+    # buffers the next tick overwrites, copied into the sample arrays below)
+    loop = TeacherLoop(sim, stack, teacher, preset.q0, preset.kp_null, preset.kd_null)
     m_total = stack.dim
     # sample buffers
     T = {k: np.empty((n, nv)) for k in ("q", "qd", "u", "u0", "tau")}
+    Tq, Tqd, Tu, Tu0, Ttau = (T[k] for k in ("q", "qd", "u", "u0", "tau"))
     clipped = np.zeros(n, dtype=bool)
     variant = np.zeros(n, dtype=np.int64)
     X = np.empty((n, m_total))
@@ -284,7 +288,7 @@ def record_primitive(
     v_index = 0
     bar = _progress_bar(n, f"record {name}", progress)
     while k < n:
-        st = stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
+        st = stack.evaluate_state(robot, sim.q, sim.qd)  # fresh arrays: the runners keep them
         v_seed = np.array([seed, index, 1, v_index], dtype=np.int64)
         v_rng = np.random.default_rng(v_seed.tolist())
         duration, goal, gd = draw_variant(ranges, home[sl_a], v_rng)
@@ -305,29 +309,25 @@ def record_primitive(
         vs["gd"].append(gd)
         vs["yd0"].append(st.xd[sl_a].copy())
         vs["seed"].append(v_seed)
+        per_task = tuple(zip(runners, stack.slices, kps, kds, strict=True))
+        lead = runners[0]
+        variant[k:stop] = v_index
         for j in range(k, stop):
-            q, qd = sim.q, sim.qd
-            st = stack.evaluate_kinematics(robot.site_kinematics(q, qd))
-            xdd = np.empty(m_total)
-            for r, sl, kp, kd in zip(runners, stack.slices, kps, kds, strict=True):
-                xdd[sl] = r.desired_acceleration(st.x[sl], st.xd[sl], kp, kd)
-            u0 = nullspace_control(q, qd, preset.q0, preset.kp_null, preset.kd_null)
-            mass = robot.mass_matrix(q) if teacher.needs_mass else None
-            u = teacher.solve_stacked(
-                st.jacobian, xdd - st.drift, stack.sizes, u0, mass=mass, exploration=xi[j]
-            )
-            res = sim.step(u, q, qd)
-            T["q"][j] = q
-            T["qd"][j] = qd
-            T["u"][j] = u
-            T["u0"][j] = u0
-            T["tau"][j] = res.torque
-            clipped[j] = res.clipped
-            variant[j] = v_index
+            st = loop.observe()
+            Tq[j] = loop.q  # before apply() moves the state on
+            Tqd[j] = loop.qd
             X[j] = st.x
             XD[j] = st.xd
-            XDD[j] = xdd
-            Z[j] = runners[0].z
+            xdd = XDD[j]
+            for r, sl, kp, kd in per_task:
+                xdd[sl] = r.desired_acceleration(st.x[sl], st.xd[sl], kp, kd)
+            u = loop.command(xdd, xi[j])
+            Tu[j] = u
+            Tu0[j] = loop.u0
+            res = loop.apply(u)
+            Ttau[j] = res.torque
+            clipped[j] = res.clipped
+            Z[j] = lead.z
             for r in runners:
                 r.step(dt)
         if bar is not None:

@@ -117,6 +117,8 @@ class Robot:
         self.upper = np.array(self.model.upperPositionLimit, dtype=float)  # (nq,) [rad]
         self._zero = np.zeros(self.nv)
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self._site_views: tuple[FloatArray, ...] | None = None
+        self._site_views_built = False
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], site: str) -> Robot:
@@ -146,6 +148,70 @@ class Robot:
             jacobian=pin.getFrameJacobian(m, d, f, lwa),
             drift=pin.getFrameClassicalAcceleration(m, d, f, lwa).vector,
         )
+
+    def joint_kinematics(self, q: FloatArray, qd: FloatArray) -> None:
+        """Pinocchio's forward pass at (q, q̇, q̈ = 0) and its joint Jacobians, into the data
+        that :attr:`site_joint_views` look at (the first half of :meth:`site_kinematics`)."""
+        pin = self._pin
+        pin.forwardKinematics(self.model, self.data, q, qd, self._zero)
+        pin.computeJointJacobians(self.model, self.data)
+
+    @property
+    def site_joint_views(self) -> tuple[FloatArray, ...] | None:
+        """What the compiled kernel ``site_rows_from_joint`` reads after
+        :meth:`joint_kinematics`: views of the Pinocchio data (the site's parent joint
+        rotation (3, 3), translation (3,), velocity and acceleration (6,), the world joint
+        Jacobians (6, nv)) and the site constants (its placement in the joint, rotation
+        row-major (9,) and translation (3,), then the (nv,) mask of the columns that move it).
+
+        None when the model has joints the kernel does not cover (mimic joints); the
+        callers then use :meth:`site_kinematics`.
+        """
+        if not self._site_views_built:
+            self._site_views = self._build_site_views()
+            self._site_views_built = True
+        return self._site_views
+
+    def _build_site_views(self) -> tuple[FloatArray, ...] | None:
+        m, d = self.model, self.data
+        if int(getattr(m, "nvExtended", m.nv)) != m.nv:
+            return None
+        frame = m.frames[self.frame_id]
+        joint = int(frame.parentJoint)
+        support = np.zeros(self.nv)
+        for j in list(m.supports[joint])[1:]:
+            support[int(m.idx_vs[j]) : int(m.idx_vs[j]) + int(m.nvs[j])] = 1.0
+        consts = np.concatenate(
+            (
+                np.asarray(frame.placement.rotation, dtype=float).ravel(),  # row-major
+                np.asarray(frame.placement.translation, dtype=float),
+                support,
+            )
+        )
+        # views into self.data (Pinocchio writes these arrays in place)
+        placement, velocity, acceleration = d.oMi[joint], d.v[joint], d.a[joint]
+        views = (
+            placement.rotation,
+            placement.translation,
+            velocity.vector,
+            acceleration.vector,
+            d.J,
+        )
+        probe = np.linspace(0.1, 0.7, self.nv)
+        self.joint_kinematics(probe, probe)
+        live = (
+            np.array(d.oMi[joint].rotation),
+            np.array(d.oMi[joint].translation),
+            np.array(d.v[joint].vector),
+            np.array(d.a[joint].vector),
+            np.array(d.J),
+        )
+        if any(
+            v.dtype != np.float64 or v.shape != w.shape or not np.array_equal(v, w)
+            for v, w in zip(views, live, strict=True)
+        ):
+            return None  # this Pinocchio hands out copies, not views
+        return (*views, consts)
 
     def site_pose(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Site position (3,) [m] and rotation (3, 3) at q."""

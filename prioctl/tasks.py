@@ -25,7 +25,7 @@ from prioctl.errors import InvalidParameterError, UnknownNameError
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from prioctl.robot import SiteKinematics
+    from prioctl.robot import Robot, SiteKinematics
 
     FloatArray = NDArray[np.float64]
 
@@ -166,9 +166,33 @@ class TaskStack:
         bounds = np.cumsum((0, *self.sizes))
         self.slices = tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(bounds))
         self.dim = int(bounds[-1])
-        from prioctl._kernels import site_task_rows  # numba: only on the control path
+        from prioctl._kernels import (  # numba: only on the control path
+            site_rows_from_joint,
+            site_task_rows,
+        )
 
         self._kernel = site_task_rows
+        self._joint_kernel = site_rows_from_joint
+
+    def evaluate_state(self, robot: Robot, q: FloatArray, qd: FloatArray) -> TaskState:
+        """All tasks' rows stacked at the robot state (q, q̇): one Pinocchio forward pass and
+        one compiled kernel (the control-loop path).
+
+        The same numbers as ``evaluate_kinematics(robot.site_kinematics(q, qd))``: the kernel
+        applies the site's placement to Pinocchio's joint kinematics with Pinocchio's own
+        formulas (``Robot.site_joint_views``) instead of four Python calls of its frame
+        functions.  The four arrays are views of one fresh buffer.
+        """
+        views = robot.site_joint_views
+        if views is None:
+            return self.evaluate_kinematics(robot.site_kinematics(q, qd))
+        m, nv = self.dim, robot.nv
+        robot.joint_kinematics(q, qd)
+        ws = np.empty(m * (3 + nv))
+        self._joint_kernel(*views, self.rows, ws)
+        return TaskState(
+            x=ws[:m], xd=ws[m : 2 * m], jacobian=ws[3 * m :].reshape(m, nv), drift=ws[2 * m : 3 * m]
+        )
 
     def evaluate_kinematics(self, kin: SiteKinematics) -> TaskState:
         """All tasks' rows stacked, straight from the site kinematics (compiled kernel).

@@ -35,9 +35,13 @@ from scipy.linalg import lapack as _lapack
 
 from prioctl._kernels import min_norm_solve
 from prioctl.errors import InvalidParameterError, ShapeMismatchError
+from prioctl.sim.stepper import StepResult
 
 if TYPE_CHECKING:
-    from numpy.typing import NDArray
+    from numpy.typing import ArrayLike, NDArray
+
+    from prioctl.sim import Simulation
+    from prioctl.tasks import TaskStack, TaskState
 
     FloatArray = NDArray[np.float64]
 
@@ -263,6 +267,158 @@ class PrioritizedTeacher:
             v = v + a_pinv @ b_k
             p = (np.eye(nv) if p is None else p) - a_pinv @ a_hat
         return v, p
+
+
+class TeacherLoop:
+    """The teacher driving a simulation, one control tick at a time (the control-loop path
+    of ``record`` and of ``benchmarks/bench_control_loop.py``).
+
+    Each tick: :meth:`observe` evaluates the task rows at the simulation's state (one
+    Pinocchio forward pass and one compiled kernel, as :meth:`TaskStack.evaluate_state`);
+    the caller turns them into desired task accelerations ẍ; :meth:`command` gives u (for
+    the identity metric u₀, the right-hand side and the stacked solve in one compiled
+    kernel, ``_kernels.teacher_tick``; otherwise, and whenever the stacked fast path does
+    not apply, :meth:`PrioritizedTeacher.solve_stacked`); :meth:`apply` steps the simulation
+    by computed torque, RNEA on the Pinocchio model, clipped (:meth:`Simulation.step`).
+    The numbers are those of ``evaluate_kinematics(site_kinematics(q, q̇))``,
+    ``nullspace_control``, ``solve_stacked`` and ``Simulation.step`` (the tests hold them
+    equal, to the bit).
+
+    Nothing is allocated per tick: the task state returned by :meth:`observe`, :attr:`q`,
+    :attr:`qd` (views of the simulation's state), u and :attr:`u0` are views of buffers that
+    the next tick overwrites (:attr:`q`, :attr:`qd` already in :meth:`apply`); copy what
+    you keep.
+
+    Args:
+        sim: the simulation (its robot is the model).
+        stack: the task spaces in priority order.
+        teacher: the prioritized teacher.
+        q0, kp_null, kd_null: the null-space control's posture and gains, (nv,) or scalars.
+    """
+
+    def __init__(
+        self,
+        sim: Simulation,
+        stack: TaskStack,
+        teacher: PrioritizedTeacher,
+        q0: ArrayLike,
+        kp_null: ArrayLike,
+        kd_null: ArrayLike,
+    ) -> None:
+        import mujoco
+
+        from prioctl import _kernels as kern
+        from prioctl.tasks import TaskState
+
+        robot = sim.robot
+        self.sim, self.robot, self.stack, self.teacher = sim, robot, stack, teacher
+        m, nv = stack.dim, robot.nv
+        self._null = (np.asarray(q0, float), np.asarray(kp_null, float), np.asarray(kd_null, float))
+        self._xdd_shape, self._xi_shape = (m,), (nv,)
+        self._fast = teacher.metric == "identity"
+        views = robot.site_joint_views
+        consts = views[5] if views is not None else np.zeros(12 + nv)
+        # one buffer for everything the kernels read and write (layout: _kernels.loop_offsets)
+        self._buf = buf = np.concatenate(
+            (
+                (m, nv, teacher._fast_thresh),
+                consts,
+                stack.rows,
+                *(np.broadcast_to(g, (nv,)) for g in self._null),
+                sim.torque_limit,
+                sim.actuator_index,
+                np.zeros(m * (3 + nv) + 2 * nv),
+            )
+        ).astype(np.float64)
+        *_, w, o = kern.loop_offsets(buf)
+        ws = buf[w : w + m * (3 + nv)]
+        self._buffers = TaskState(
+            x=ws[:m], xd=ws[m : 2 * m], jacobian=ws[3 * m :].reshape(m, nv), drift=ws[2 * m : 3 * m]
+        )
+        self._state: TaskState | None = None
+        self._u = buf[o + nv : o + 2 * nv]
+        self.u0: FloatArray = buf[o : o + nv]
+        self._live = sim.state_views()
+        self.q: FloatArray = np.zeros(nv)
+        self.qd: FloatArray = np.zeros(nv)
+        if self._live is not None:
+            self.q, self.qd = self._live
+        # the hot path's callables with their fixed arguments, bound once
+        pin = robot._pin
+        self._observe_fast = None
+        if views is not None and self._live is not None:
+            self._observe_fast = (
+                pin.forwardKinematics,  # with q̈ = 0: Robot.joint_kinematics
+                pin.computeJointJacobians,
+                robot.model,
+                robot.data,
+                *self._live,
+                np.zeros(nv),
+                kern.loop_rows,
+                (*views[:5], buf),
+            )
+        self._solve = kern.loop_solve
+        self._apply = (pin.rnea, robot.model, robot.data, kern.loop_clip, buf, sim.data.ctrl)
+        self._mj = (mujoco.mj_step, sim.model, sim.data)
+
+    def observe(self) -> TaskState:
+        """The task rows at the simulation's current state, which is kept as :attr:`q`,
+        :attr:`qd`."""
+        fast = self._observe_fast
+        if fast is None:
+            q, qd = self.sim.q, self.sim.qd
+            self.q, self.qd = q, qd
+            st = self.stack.evaluate_state(self.robot, q, qd)
+        else:
+            fk, jacobians, model, data, q, qd, zero, rows, args = fast
+            fk(model, data, q, qd, zero)
+            jacobians(model, data)
+            rows(*args)
+            st = self._buffers
+        self._state = st
+        return st
+
+    def command(self, xdd: FloatArray, exploration: FloatArray | None = None) -> FloatArray:
+        """u = q̈ [rad/s²] for desired task accelerations ``xdd`` (M,) at the last observed
+        state, with exploration ξ (nv,) in the null space of all tasks; u₀ is kept as
+        :attr:`u0`."""
+        st = self._state
+        if st is None:
+            raise InvalidParameterError("observe()", "TeacherLoop.command", "called first", None)
+        if xdd.shape != self._xdd_shape:
+            raise ShapeMismatchError("xdd", self._xdd_shape, xdd.shape)
+        if exploration is not None and exploration.shape != self._xi_shape:
+            raise ShapeMismatchError("exploration", self._xi_shape, exploration.shape)
+        q, qd = self.q, self.qd
+        if self._fast and st is self._buffers:
+            if exploration is None:
+                ok = self._solve(self._buf, q, qd, xdd, self._u, False)
+            else:
+                ok = self._solve(self._buf, q, qd, xdd, exploration, True)
+            if ok:
+                return self._u
+            u0 = self.u0  # written by the kernel
+            mass = None
+        else:
+            self.u0 = u0 = nullspace_control(q, qd, *self._null)
+            mass = self.robot.mass_matrix(q) if self.teacher.needs_mass else None
+        return self.teacher.solve_stacked(
+            st.jacobian, xdd - st.drift, self.stack.sizes, u0, mass=mass, exploration=exploration
+        )
+
+    def apply(self, u: FloatArray) -> StepResult:
+        """One control period of computed torque for u at the last observed state: what
+        :meth:`Simulation.step` does (and calls it with an actuation delay), with the RNEA
+        output clipped and written to the controls in one compiled call."""
+        sim = self.sim
+        if sim.delay > 0 or self._live is None or not sim.rnea_fresh:
+            return sim.step(u, self.q, self.qd)
+        rnea, model, data, clip, buf, ctrl = self._apply
+        tau = rnea(model, data, self.q, self.qd, u)  # = Robot.inverse_dynamics, a new array
+        clipped = clip(tau, buf, ctrl)
+        step, mj_model, mj_data = self._mj
+        step(mj_model, mj_data, sim.substeps)
+        return StepResult(tau, clipped)
 
 
 class SmoothNoise:

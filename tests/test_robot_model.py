@@ -127,3 +127,62 @@ def test_find_posture_finds_a_face_up_posture(preset: Preset, robot: Robot) -> N
     assert np.degrees(rep.tilt) < 1.0
     assert abs(rep.position[2] - 0.4) < 0.01
     assert rep.sigma_min > 0.1
+
+
+def _wam_with_extra_sites() -> str:
+    """The WAM with two more sites: one tilted and offset on the last link, one on link 5
+    (moved by joints 1-5 only)."""
+    text = (data_dir() / "wam7.xml").read_text(encoding="utf-8")
+    end = '<site name="racket_centre" pos="0 0 0.08" size="0.01"/>'
+    mid = '<geom name="link5_geom" type="capsule" size="0.04" fromto="0 0 0 0 0 0.3"/>'
+    assert end in text and mid in text
+    text = text.replace(
+        end, end + '<site name="tilted" pos="0.03 -0.02 0.08" euler="0.3 -0.2 0.5" size="0.01"/>'
+    )
+    return text.replace(
+        mid, mid + '<site name="elbow" pos="0.02 0.01 0.1" euler="0.1 0.4 -0.3" size="0.01"/>'
+    )
+
+
+@pytest.mark.parametrize("site", ["racket_centre", "tilted", "elbow"])
+def test_site_rows_from_pinocchio_joint_data_are_its_frame_functions_to_the_bit(site: str) -> None:
+    """The control loop's kernel (``Robot.site_joint_views`` + ``site_rows_from_joint``)
+    reproduces Pinocchio's updateFramePlacement / getFrameVelocity / getFrameJacobian /
+    getFrameClassicalAcceleration: within 1e-12 (the agreement the issue asks for) and, with
+    this Pinocchio build, to the bit (what keeps recordings identical)."""
+    from prioctl.tasks import COMPONENTS, TaskSpace, TaskStack
+
+    robot = Robot(_wam_with_extra_sites(), site)
+    views = robot.site_joint_views
+    assert views is not None
+    support = views[5][12:]
+    assert support.tolist() == ([1.0] * 5 + [0.0] * 2 if site == "elbow" else [1.0] * 7)
+    every = TaskStack([TaskSpace("all", COMPONENTS)])
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        q = rng.uniform(robot.lower, robot.upper)
+        qd = rng.normal(scale=rng.choice([0.01, 1.0, 5.0]), size=robot.nv)
+        ref = every.evaluate_kinematics(robot.site_kinematics(q, qd))
+        fast = every.evaluate_state(robot, q, qd)
+        for name, a, b in zip(ref._fields, ref, fast, strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12, err_msg=name)
+            np.testing.assert_array_equal(b, a, err_msg=f"{name}: not Pinocchio's bits")
+    if site == "elbow":  # the columns of joints 6 and 7 do not move the site
+        np.testing.assert_array_equal(fast.jacobian[:, 5:], 0.0)
+
+
+def test_site_joint_views_look_at_the_pinocchio_data(robot: Robot) -> None:
+    """They are views (not copies): joint_kinematics changes what they show."""
+    views = robot.site_joint_views
+    assert views is not None
+    rot, trans, vel, acc, jac, consts = views
+    assert rot.shape == (3, 3) and trans.shape == (3,) and vel.shape == acc.shape == (6,)
+    assert jac.shape == (6, robot.nv) and consts.shape == (12 + robot.nv,)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        q, qd = rng.uniform(robot.lower, robot.upper), rng.normal(size=robot.nv)
+        robot.joint_kinematics(q, qd)
+        joint = robot.model.frames[robot.frame_id].parentJoint
+        np.testing.assert_array_equal(trans, robot.data.oMi[joint].translation)
+        np.testing.assert_array_equal(vel, robot.data.v[joint].vector)
+        np.testing.assert_array_equal(jac, robot.data.J)

@@ -88,3 +88,32 @@ def test_ball_dropped_on_the_held_racket_bounces_with_restitution_near_0_855(
         before, after = v[i - 1] - g_dt, v[i + 2] + 2 * g_dt  # undo gravity over the gap
         e.append(-after / before)
     assert 0.80 <= float(np.mean(e)) <= 0.90, e
+
+
+def test_step_clips_and_writes_the_controls_like_torque_for(sim: Simulation) -> None:
+    """The compiled clip-and-write path of step equals torque_for (RNEA, clip_in_place)."""
+    rng = np.random.default_rng(11)
+    rob = sim.robot
+    for scale in (1.0, 1e3, 1e5):
+        q = rng.uniform(rob.lower + 0.3, rob.upper - 0.3)
+        qd = rng.normal(scale=0.5, size=7)
+        u = rng.normal(scale=scale, size=7)
+        sim.reset(q, qd, ball_pos=np.array([2.0, 2.0, 2.0]))
+        tau, clipped = sim.torque_for(q, qd, u)
+        res = sim.step(u, q, qd)
+        np.testing.assert_array_equal(res.torque, tau)
+        assert res.clipped == clipped
+        np.testing.assert_array_equal(sim.data.ctrl[sim.actuator_index], tau)
+    assert res.clipped  # the largest commands are clipped
+
+
+def test_state_views_are_the_mujoco_state_not_copies(sim: Simulation, preset: Preset) -> None:
+    views = sim.state_views()
+    assert views is not None
+    q, qd = views
+    sim.reset(preset.q0, np.full(7, 0.1), ball_pos=np.array([2.0, 2.0, 2.0]))
+    np.testing.assert_array_equal(q, sim.q)
+    sim.step(np.zeros(7))
+    np.testing.assert_array_equal(q, sim.q)  # moved with the simulation
+    np.testing.assert_array_equal(qd, sim.qd)
+    assert sim.q is not sim.q  # the properties still copy

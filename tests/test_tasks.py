@@ -84,3 +84,21 @@ def test_compiled_stack_equals_the_numpy_reference(robot: Robot) -> None:
         fast = stack.evaluate_kinematics(kin)
         for a, b in zip(ref, fast, strict=True):
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-15)
+
+
+def test_evaluate_state_is_evaluate_kinematics_of_site_kinematics_to_the_bit(
+    robot: Robot,
+) -> None:
+    """The control-loop path (one Pinocchio pass, one kernel) against the reference."""
+    stack = TaskStack([TaskSpace("a", ("normal_y", "pos_z")), ALL, TaskSpace("b", ("pos_x",))])
+    for q, qd in random_states(robot, 50, 8):
+        ref = stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+        fast = stack.evaluate_state(robot, q, qd)
+        for a, b in zip(ref, fast, strict=True):
+            np.testing.assert_array_equal(b, a)
+    # fresh arrays each call: an earlier state is not overwritten
+    q, qd = next(random_states(robot, 1, 9))
+    first = stack.evaluate_state(robot, q, qd)
+    kept = first.x.copy()
+    stack.evaluate_state(robot, q + 0.1, qd)
+    np.testing.assert_array_equal(first.x, kept)

@@ -166,3 +166,137 @@ def test_bad_teacher_arguments_are_rejected() -> None:
         PrioritizedTeacher().solve(
             [TaskTarget(np.ones((1, 6)), np.zeros(1), np.zeros(1))], np.zeros(7)
         )
+
+
+# -- the control loop (TeacherLoop) against the per-call API --------------------------------
+
+
+def _loops(preset: Preset, robot: Robot, metric: str, *, explore: bool, ticks: int, delay: int = 0):
+    """The same teacher loop run twice from the same state, through the per-call API and
+    through TeacherLoop; each yields (u, u0, tau, clipped, q) per tick."""
+    from prioctl.sim import Simulation
+    from prioctl.teacher import TeacherLoop
+
+    stack = TaskStack([s.task for s in preset.primitives.values()])
+    teacher = PrioritizedTeacher(metric)  # type: ignore[arg-type]
+    xi = SmoothNoise(7, 2.0, np.random.default_rng(4))(np.arange(ticks) * 0.002)
+    q0 = preset.q0
+    out = []
+    for fast in (False, True):
+        sim = Simulation(preset, robot)
+        if delay:
+            sim.set_mismatch(delay=delay)
+        sim.reset(q0 + 0.05, np.full(7, 0.2), ball_pos=np.array([5.0, 5.0, -0.5]))
+        loop = TeacherLoop(sim, stack, teacher, q0, preset.kp_null, preset.kd_null)
+        goal = stack.evaluate_state(robot, q0, np.zeros(7)).x + 0.05
+        rows = []
+        for k in range(ticks):
+            e = xi[k] if explore else None
+            if fast:
+                st = loop.observe()
+                q = loop.q.copy()
+                u = loop.command(400.0 * (goal - st.x) - 40.0 * st.xd, e)
+                u0 = loop.u0.copy()
+                u = u.copy()
+                res = loop.apply(u)
+            else:
+                q, qd = sim.q, sim.qd
+                st = stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+                xdd = 400.0 * (goal - st.x) - 40.0 * st.xd
+                u0 = nullspace_control(q, qd, q0, preset.kp_null, preset.kd_null)
+                mass = robot.mass_matrix(q) if teacher.needs_mass else None
+                u = teacher.solve_stacked(
+                    st.jacobian, xdd - st.drift, stack.sizes, u0, mass=mass, exploration=e
+                )
+                res = sim.step(u, q, qd)
+            rows.append((u, u0, res.torque.copy(), res.clipped, q))
+        out.append(rows)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("metric", "explore"),
+    [("identity", True), ("identity", False), *((m, True) for m in METRICS[1:])],
+)
+def test_teacher_loop_commands_what_the_per_call_api_commands_to_the_bit(
+    preset: Preset, robot: Robot, metric: str, explore: bool
+) -> None:
+    """u, u₀, the applied torque, the clipping flag and the state, tick by tick, equal:
+    the kernels do the same arithmetic in the same order (J u₀ by the same BLAS call)."""
+    ref, fast = _loops(preset, robot, metric, explore=explore, ticks=300)
+    for k, (a, b) in enumerate(zip(ref, fast, strict=True)):
+        for name, x, y in zip(("u", "u0", "tau", "clipped", "q"), a, b, strict=True):
+            np.testing.assert_array_equal(y, x, err_msg=f"tick {k}: {name}")
+
+
+def test_teacher_loop_with_actuation_delay_steps_like_the_simulation(
+    preset: Preset, robot: Robot
+) -> None:
+    ref, fast = _loops(preset, robot, "identity", explore=True, ticks=60, delay=2)
+    for a, b in zip(ref, fast, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(y, x)
+
+
+def test_teacher_loop_falls_back_to_the_recursion_when_tasks_conflict(
+    preset: Preset, robot: Robot
+) -> None:
+    """A task repeated below itself makes the stacked system singular: the kernel declines
+    and the loop's answer is solve_stacked's (the recursion), which still meets the task."""
+    from prioctl.sim import Simulation
+    from prioctl.teacher import TeacherLoop
+
+    hit = preset.primitives["hit"].task
+    stack = TaskStack([hit, hit])
+    teacher = PrioritizedTeacher("identity")
+    sim = Simulation(preset, robot)
+    sim.reset(preset.q0, np.zeros(7), ball_pos=np.array([5.0, 5.0, -0.5]))
+    loop = TeacherLoop(sim, stack, teacher, preset.q0, preset.kp_null, preset.kd_null)
+    st = loop.observe()
+    xdd, xi = np.array([0.3, 0.3]), np.linspace(-1.0, 1.0, 7)
+    u = loop.command(xdd, xi).copy()
+    q, qd = sim.q, sim.qd
+    u0 = nullspace_control(q, qd, preset.q0, preset.kp_null, preset.kd_null)
+    want = teacher.solve_stacked(st.jacobian, xdd - st.drift, stack.sizes, u0, exploration=xi)
+    np.testing.assert_array_equal(u, want)
+    np.testing.assert_array_equal(loop.u0, u0)
+    np.testing.assert_allclose(st.jacobian[:1] @ u + st.drift[:1], xdd[:1], atol=1e-8)
+
+
+def test_teacher_loop_rejects_bad_shapes_and_a_command_before_observing(
+    preset: Preset, robot: Robot
+) -> None:
+    from prioctl.sim import Simulation
+    from prioctl.teacher import TeacherLoop
+
+    stack = TaskStack([s.task for s in preset.primitives.values()])
+    sim = Simulation(preset, robot)
+    sim.reset(preset.q0)
+    loop = TeacherLoop(sim, stack, PrioritizedTeacher(), preset.q0, 25.0, 10.0)
+    with pytest.raises(InvalidParameterError, match="observe"):
+        loop.command(np.zeros(stack.dim))
+    loop.observe()
+    with pytest.raises(ShapeMismatchError, match=r"xdd must have shape \(5,\)"):
+        loop.command(np.zeros(stack.dim + 1))
+    with pytest.raises(ShapeMismatchError, match="exploration must have shape"):
+        loop.command(np.zeros(stack.dim), np.zeros(6))
+
+
+def test_record_reproduces_the_committed_logs_of_an_earlier_prioctl(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """tests/data/logs/hit.npz: 0.3 s of ``record --primitive hit --seed 7`` written by
+    prioctl 0.1.0 through the per-call API; the TeacherLoop recording gives the same numbers
+    (to 1e-12, and in fact to the bit with these NumPy/OpenBLAS/Pinocchio builds)."""
+    from pathlib import Path
+
+    import prioctl
+    from prioctl.io.demos import load_demos
+
+    log = np.load(Path(__file__).parent / "data" / "logs" / "hit.npz")
+    out = prioctl.record(tmp_path / "d.h5", primitives=["hit"], seconds=0.3, seed=7, progress=False)
+    with load_demos(out) as demos:
+        rec = demos["hit"]
+        for ours, theirs in (("q", "q"), ("qd", "qd"), ("u", "qdd"), ("tau", "tau")):
+            want = np.column_stack([log[f"{theirs}_j{i}"] for i in range(1, 8)])
+            got = np.asarray(getattr(rec, ours))
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=ours)
+            np.testing.assert_array_equal(got, want, err_msg=ours)

@@ -11,12 +11,11 @@ impossible does not get it.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from prioctl._kernels import clip_in_place
+from prioctl._kernels import clip_in_place, clip_to_ctrl
 from prioctl.errors import ModelError, ShapeMismatchError
 
 if TYPE_CHECKING:
@@ -41,9 +40,8 @@ def load_scene_model(scene_text: str, assets: dict[str, str], *, where: str = "<
         raise ModelError(f"Cannot load MJCF {where} with MuJoCo: {first}") from None
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """What one control tick applied.
+class StepResult(NamedTuple):
+    """What one control tick applied (immutable; a named tuple, cheap to make every tick).
 
     Attributes:
         torque: the applied (clipped) joint torques, shape (nv,) [N m].
@@ -113,6 +111,15 @@ class Simulation:
         self._q_sl = slice(int(self.qpos_index[0]), int(self.qpos_index[-1]) + 1)
         self._v_sl = slice(int(self.dof_index[0]), int(self.dof_index[-1]) + 1)
         self._a_sl = slice(int(self.actuator_index[0]), int(self.actuator_index[-1]) + 1)
+        # views of the MjData arrays (fixed for the data's lifetime), read every tick
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        zero = np.zeros(self.robot.nv)
+        probe = self.robot.inverse_dynamics(zero, zero, zero)
+        self.rnea_fresh = bool(probe.flags.owndata) and probe is not self.robot.inverse_dynamics(
+            zero, zero, zero
+        )
+        """Whether Pinocchio's RNEA hands back a new array each call (then it is clipped in
+        place, not copied)."""
         ratio = 1.0 / (preset.control_rate * preset.physics_timestep)
         self.substeps = round(ratio)
         self.control_dt = self.substeps * preset.physics_timestep  # [s]
@@ -153,9 +160,7 @@ class Simulation:
     def q(self) -> FloatArray:
         """Robot joint positions (nq,) [rad] (a copy)."""
         out: FloatArray = (
-            self.data.qpos[self._q_sl].copy()
-            if self._contiguous
-            else self.data.qpos[self.qpos_index].copy()
+            self._qpos[self._q_sl].copy() if self._contiguous else self._qpos[self.qpos_index]
         )
         return out
 
@@ -163,11 +168,17 @@ class Simulation:
     def qd(self) -> FloatArray:
         """Robot joint velocities (nv,) [rad/s] (a copy)."""
         out: FloatArray = (
-            self.data.qvel[self._v_sl].copy()
-            if self._contiguous
-            else self.data.qvel[self.dof_index].copy()
+            self._qvel[self._v_sl].copy() if self._contiguous else self._qvel[self.dof_index]
         )
         return out
+
+    def state_views(self) -> tuple[FloatArray, FloatArray] | None:
+        """Views (not copies) of the robot's joint positions and velocities in the MuJoCo
+        data, which the next step overwrites; None when the robot's joints are not
+        contiguous in it (then use :attr:`q`, :attr:`qd`)."""
+        if not self._contiguous:
+            return None
+        return self._qpos[self._q_sl], self._qvel[self._v_sl]
 
     def reset(
         self,
@@ -293,16 +304,21 @@ class Simulation:
             q = self.q
         if qd is None:
             qd = self.qd
-        tau, clipped = self.torque_for(q, qd, u)
         if self.delay > 0:  # the torque of tick k acts at tick k + delay
+            tau, clipped = self.torque_for(q, qd, u)
             self._queue.append(tau)
             tau = self._queue.popleft() if len(self._queue) > self.delay else self._queue[0]
-        if self._contiguous:
-            self.data.ctrl[self._a_sl] = tau
-        else:
-            self.data.ctrl[self.actuator_index] = tau
+            if self._contiguous:
+                self._ctrl[self._a_sl] = tau
+            else:
+                self._ctrl[self.actuator_index] = tau
+        else:  # clip and write the controls in one compiled call
+            tau = self.robot.inverse_dynamics(q, qd, u)
+            if not self.rnea_fresh:
+                tau = tau.copy()
+            clipped = clip_to_ctrl(tau, self.torque_limit, self._ctrl, self.actuator_index, tau)
         self._mj.mj_step(self.model, self.data, self.substeps)
-        return StepResult(torque=tau, clipped=clipped)
+        return StepResult(tau, clipped)
 
     def step_physics(self, n: int = 1) -> None:
         """Advance physics n steps with the current controls (raw stepping)."""
