@@ -317,13 +317,28 @@ def load_preset_text(text: str, *, source: str, mjcf_text: str, scene_text: str)
     """A preset from its TOML text and the robot/scene texts it names (a file's copies).
 
     Args:
-        text: the preset TOML.
+        text: the preset TOML (parsed as data: TOML has no code).
         source: where it came from, for messages (e.g. ``demos.h5:/robot/preset``).
         mjcf_text, scene_text: the robot and scene MJCF the preset's paths refer to.
+
+    Raises:
+        PresetError: the TOML is not a valid preset.
+        UnsafeMJCFError: the robot MJCF names any file, or the scene any file but the
+            robot's (:func:`prioctl.mjcf.check_embedded`): nothing outside the file that
+            embeds them is ever opened.
     """
-    return _parse(
+    from prioctl.mjcf import check_embedded
+
+    preset = _parse(
         _toml(text, source), Path(source), text, mjcf_text=mjcf_text, scene_text=scene_text
     )
+    # the texts come from someone else's file: they may name no file but each other
+    base = source.rsplit(":", 1)[0] if ":" in source else source
+    robot_name = preset.mjcf_path.name
+    check_embedded(mjcf_text, {}, where=f"{base} (embedded robot MJCF)")
+    if scene_text != mjcf_text:
+        check_embedded(scene_text, {robot_name: mjcf_text}, where=f"{base} (embedded scene MJCF)")
+    return preset
 
 
 def _toml(text: str, where: str) -> dict[str, Any]:
