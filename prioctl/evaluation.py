@@ -17,11 +17,14 @@ from __future__ import annotations
 import hashlib
 import inspect
 import os
+import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field, replace
+from multiprocessing.context import SpawnContext, SpawnProcess
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
@@ -103,8 +106,10 @@ class SerialExecutor:
 
 
 def _start_method() -> str:
-    """``spawn`` (no state leaks into workers), unless the main program is not a file that a
-    spawned worker could re-import (a script read from stdin): then ``fork`` on POSIX."""
+    """The start method of a pool whose workers must run the parent's ``__main__`` (a
+    mapped function defined in the script): ``spawn``, unless the main program is not a
+    file that a spawned worker could re-import (a script read from stdin): then ``fork``
+    on POSIX.  prioctl's own pools start :class:`_WorkerProcess` instead (no re-import)."""
     main = sys.modules.get("__main__")
     path = getattr(main, "__file__", None)
     if path is not None and not Path(path).is_file() and os.name == "posix":
@@ -112,11 +117,116 @@ def _start_method() -> str:
     return "spawn"
 
 
+# -- worker processes that never run the user's script --------------------------------------
+#
+# A spawned worker normally re-runs the parent's ``__main__`` (as ``__mp_main__``) so that
+# functions defined there unpickle; in a script without ``if __name__ == "__main__":`` that
+# re-runs the script's own ``prioctl.evaluate(..., jobs=2)`` and the pool breaks.  prioctl's
+# workers only run functions of prioctl's modules, so they are started without it: while
+# one of them is being launched (in the launching thread only), the preparation data that
+# multiprocessing sends to the child omits the main module.
+
+_MAIN_KEYS = ("init_main_from_name", "init_main_from_path")
+_LAUNCHING = threading.local()  # .on: this thread is launching a _WorkerProcess
+_HOOK_LOCK = threading.Lock()
+
+
+def _install_no_main_hook() -> None:
+    """Wrap ``multiprocessing.spawn.get_preparation_data`` (once per process) so that it
+    leaves out the main module while this thread launches a :class:`_WorkerProcess`; any
+    other process (another thread's, the user's own pools) gets the data unchanged."""
+    from multiprocessing import spawn
+
+    with _HOOK_LOCK:
+        if getattr(spawn.get_preparation_data, "_prioctl_no_main", False):
+            return
+        original = spawn.get_preparation_data
+
+        def get_preparation_data(name: str) -> dict[str, Any]:
+            data: dict[str, Any] = original(name)
+            if getattr(_LAUNCHING, "on", False):
+                for key in _MAIN_KEYS:
+                    data.pop(key, None)
+            return data
+
+        get_preparation_data._prioctl_no_main = True  # type: ignore[attr-defined]
+        get_preparation_data.__wrapped__ = original  # type: ignore[attr-defined]
+        spawn.get_preparation_data = get_preparation_data
+
+
+class _WorkerProcess(SpawnProcess):
+    """A spawned pool worker started without the parent's ``__main__``, with SIGINT blocked
+    from its first instruction (:func:`_worker_init` then ignores it)."""
+
+    @staticmethod
+    def _Popen(process_obj: Any) -> Any:
+        _install_no_main_hook()
+        block = hasattr(signal, "pthread_sigmask")
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
+        _LAUNCHING.on = True
+        try:
+            return SpawnProcess._Popen(process_obj)
+        finally:
+            _LAUNCHING.on = False
+            if old is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class _WorkerContext(SpawnContext):
+    """The spawn context of prioctl's pools: every process it makes is a
+    :class:`_WorkerProcess`, remembered so that an interrupted pool can stop them all."""
+
+    def __init__(self) -> None:
+        self.started: list[BaseProcess] = []
+
+    def Process(self, *args: Any, **kwargs: Any) -> BaseProcess:  # type: ignore[override]
+        proc = _WorkerProcess(*args, **kwargs)
+        self.started.append(proc)
+        return proc
+
+
+def _worker_init() -> None:
+    """In each worker, first: ignore SIGINT (Ctrl-C reaches the whole process group; the
+    parent stops the workers), and exit as soon as the parent process is gone, however it
+    ended (even SIGKILL), rather than wait forever for work."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # also drops a SIGINT pending since launch
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    import multiprocessing as mp
+
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+
+    def watch(sentinel: int) -> None:
+        from multiprocessing.connection import wait
+
+        wait([sentinel])  # readable (end of file) when the parent has exited
+        os._exit(1)
+
+    threading.Thread(target=watch, args=(parent.sentinel,), daemon=True).start()
+
+
+def _needs_main(fn: Callable[..., object], items: Sequence[object]) -> bool:
+    """Whether workers must run ``__main__`` to unpickle ``fn`` or the items' types."""
+    mods = {getattr(fn, "__module__", None)} | {type(it).__module__ for it in items}
+    return "__main__" in mods
+
+
 class ProcessExecutor:
     """A pool of ``jobs`` worker processes (spawned, so no state leaks between runs).
 
     Each ``map`` starts and stops its own pool; inside ``with ProcessExecutor(jobs) as ex:``
     one pool serves every ``map`` (a search evaluates many laws: the workers start once).
+
+    The workers never import the caller's script: ``evaluate(..., jobs=2)`` works from a
+    script without ``if __name__ == "__main__":``, from ``python -c`` and from stdin.  (A
+    mapped function defined in the script itself, which workers can only find by running
+    the script, gets a pool of plain spawned workers: such a script needs the guard.)
+
+    Interrupted (``KeyboardInterrupt``, ``SystemExit``, any exception of a ``map`` with
+    its own pool), the workers are terminated at once, not waited for; workers ignore
+    SIGINT, and exit by themselves when the parent process is gone.
     """
 
     def __init__(self, jobs: int, progress: Progress | None = None) -> None:
@@ -124,12 +234,16 @@ class ProcessExecutor:
         self.progress = progress
         self._pool: Any = None
 
-    def _new_pool(self) -> Any:
+    def _new_pool(self, *, keep_main: bool = False) -> Any:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        ctx = mp.get_context(_start_method())
-        return ProcessPoolExecutor(max_workers=self.jobs, mp_context=ctx)
+        ctx: Any = mp.get_context(_start_method()) if keep_main else _WorkerContext()
+        pool: Any = ProcessPoolExecutor(
+            max_workers=self.jobs, mp_context=ctx, initializer=_worker_init
+        )
+        pool._prioctl_context = ctx  # which processes _stop terminates
+        return pool
 
     def __enter__(self) -> ProcessExecutor:
         if self._pool is not None:
@@ -137,22 +251,42 @@ class ProcessExecutor:
         self._pool = self._new_pool()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         pool, self._pool = self._pool, None
         if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            _stop(pool, kill=exc is not None and not isinstance(exc, Exception))
 
     def map(
         self, fn: Callable[[T], R], items: Sequence[T], *, progress: Progress | None = None
     ) -> list[R]:
+        from concurrent.futures.process import BrokenProcessPool
+
         tick = _ticks(self.progress, progress)
-        if self._pool is not None:
-            return self._collect(self._pool, fn, items, tick)
-        pool = self._new_pool()
+        keep_main = _needs_main(fn, items)
+        if self._pool is not None and not keep_main:
+            pool = self._pool
+            try:
+                return self._collect(pool, fn, items, tick)
+            except BrokenProcessPool:
+                self._pool = None
+                _stop(pool, kill=True)
+                raise EvaluationError(_died(pool)) from None
+            except BaseException as exc:
+                if not isinstance(exc, Exception):  # Ctrl-C, SIGTERM: the pool is done
+                    self._pool = None
+                    _stop(pool, kill=True)
+                raise
+        pool = self._new_pool(keep_main=keep_main)
         try:
-            return self._collect(pool, fn, items, tick)
-        finally:  # a failing item stops the others instead of waiting for them
-            pool.shutdown(wait=True, cancel_futures=True)
+            result = self._collect(pool, fn, items, tick)
+        except BrokenProcessPool:
+            _stop(pool, kill=True)  # every worker reaped: their exit codes are known
+            raise EvaluationError(_died(pool)) from None
+        except BaseException:  # a failing item or an interrupt: the others are not waited for
+            _stop(pool, kill=True)
+            raise
+        _stop(pool, kill=False)
+        return result
 
     @staticmethod
     def _collect(
@@ -170,6 +304,54 @@ class ProcessExecutor:
             for f in futures:
                 f.cancel()
         return [f.result() for f in futures]
+
+
+def _workers(pool: Any) -> list[BaseProcess]:
+    """The pool's worker processes, started or not."""
+    ctx = getattr(pool, "_prioctl_context", None)
+    started = getattr(ctx, "started", None)
+    if started is not None:
+        return list(started)
+    return list((getattr(pool, "_processes", None) or {}).values())
+
+
+def _died(pool: Any) -> str:
+    """One line for a pool whose worker process died (killed, out of memory, a crash)."""
+    codes = [p.exitcode for p in _workers(pool) if p.exitcode not in (None, 0)]
+    # the pool itself ends the others with SIGTERM once one died: name another cause first
+    codes.sort(key=lambda c: c == -signal.SIGTERM)
+    code = codes[0] if codes else None
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        how = f"was killed by {name} (out of memory? killed from outside?)"
+    elif code is not None:
+        how = f"exited with status {code} (its error, if it printed one, is above)"
+    else:
+        how = "died"
+    return f"a worker process {how} while the episodes ran; the evaluation stopped"
+
+
+def _stop(pool: Any, *, kill: bool) -> None:
+    """Shut ``pool`` down: pending items cancelled; with ``kill`` its workers are terminated
+    first (running items are not waited for) and every one is reaped before returning."""
+    if not kill:
+        pool.shutdown(wait=True, cancel_futures=True)
+        return
+    procs = _workers(pool)
+    for p in procs:
+        with suppress(Exception):  # not started yet, or already gone
+            if p.is_alive():
+                p.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+    for p in procs:
+        with suppress(Exception):
+            p.join(5.0)
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)
 
 
 @dataclass(frozen=True)
@@ -533,7 +715,12 @@ def evaluate(
         episodes: number of episodes; episode k uses the same throw for every controller.
         seed: seed of the throws and the camera noise.
         cap: hits per episode at most (default: the preset's, 100).
-        jobs: worker processes (ignored when ``executor`` is given).
+        jobs: worker processes (ignored when ``executor`` is given).  They are spawned
+            without importing the calling script, so a script calling ``evaluate(...,
+            jobs=2)`` at its top level, without ``if __name__ == "__main__":``, works as
+            written (so do ``python -c``, stdin and notebooks).  On Ctrl-C (or any
+            exception) they are terminated at once; they ignore SIGINT themselves and exit
+            when the calling process is gone.
         executor: a custom :class:`Executor`, e.g.
             :class:`~prioctl.distributed.DaskExecutor` for a Dask cluster.
         allow_robot_mismatch: evaluate a law fitted on another robot anyway.

@@ -2,7 +2,16 @@
 
 Writers build the file under a temporary name in the same directory, flush and fsync it,
 then ``os.replace`` it onto the final name (atomic on POSIX).  A process killed part-way
-(SIGKILL included) leaves the final name as it was: either absent or the previous file.
+(SIGKILL included) leaves the final name as it was: either absent or the previous file;
+interrupted (an exception, Ctrl-C, the CLI's SIGTERM), it removes its temporary file too.
+A reader of the final name sees the previous file or the new one, never a part of one.
+
+Two writers of one path: the rename is checked against the file the writer started from.
+When their writes overlap, the first to finish wins whole and the other fails with
+:class:`ConcurrentWriteError` (one line; its temporary file removed, the winner's file
+kept); when they do not, each is an ordinary write (the later replaces the earlier, as
+``--force`` asks).  The check and the rename are one step among prioctl's writers (a lock
+on the folder, where the file system has ``flock``).
 """
 
 from __future__ import annotations
@@ -19,6 +28,10 @@ from prioctl.errors import PrioctlError
 
 class OutputPathError(PrioctlError):
     """The output path cannot be written (a directory, no permission, missing parent)."""
+
+
+class ConcurrentWriteError(OutputPathError):
+    """Another process wrote the output path while this one was writing it (theirs won)."""
 
 
 def check_writable(path: Path) -> None:
@@ -53,10 +66,13 @@ def atomic_path(path: str | os.PathLike[str], *, copy_from: Path | None = None) 
         path: the final file name.
         copy_from: start the temporary file as a byte copy of this file (for appending).
 
-    On an exception the temporary file is removed and ``path`` is untouched.
+    On an exception the temporary file is removed and ``path`` is untouched.  When
+    another process replaced or created ``path`` since this block began, nothing is
+    renamed: :class:`ConcurrentWriteError` (see the module's docstring).
     """
     final = Path(path)
     check_writable(final)
+    before = _identity(final)
     fd, tmp_name = tempfile.mkstemp(
         prefix=f".{final.name}.", suffix=".partial", dir=final.parent or "."
     )
@@ -68,16 +84,49 @@ def atomic_path(path: str | os.PathLike[str], *, copy_from: Path | None = None) 
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        if final.exists():
-            shutil.copymode(final, tmp)
-        else:
-            os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, final)
-        _fsync_dir(final.parent)
+        with _folder_lock(final.parent):
+            if _identity(final) != before:
+                raise ConcurrentWriteError(
+                    f"Not written: {final} was written by another process while this one "
+                    "was writing it; that file is kept"
+                )
+            if final.exists():
+                shutil.copymode(final, tmp)
+            else:
+                os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, final)
+            _fsync_dir(final.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _identity(path: Path) -> tuple[int, int, int, int] | None:
+    """What tells one file under ``path`` from another (None: no file)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``folder`` for the block (none where there is no flock)."""
+    try:
+        import fcntl
+
+        fd = os.open(folder if str(folder) else ".", os.O_RDONLY)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _umask() -> int:
