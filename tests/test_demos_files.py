@@ -12,16 +12,24 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import prioctl.io.layout as layout_mod
 from prioctl.errors import PrioctlError
 from prioctl.io.demos import DemosFileError, load_demos
 from prioctl.recorder import record
+
+
+class _Bytes(bytes):
+    """A valid file's bytes, with a short repr for hypothesis' failure reports."""
+
+    def __repr__(self) -> str:
+        return f"<valid demos/1 file, {len(self)} bytes>"
 
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     out = tmp_path_factory.mktemp("small") / "small.h5"
     record(out, seconds=0.06, progress=False)
-    return out.read_bytes()
+    return _Bytes(out.read_bytes())
 
 
 def _touch_everything(path: Path) -> None:
@@ -45,8 +53,11 @@ def _touch_everything(path: Path) -> None:
 )
 @given(data=st.data())
 def test_mutated_files_load_or_raise_a_prioctl_error(
-    small: bytes, tmp_path: Path, data: st.DataObject
+    small: bytes, tmp_path: Path, data: st.DataObject, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # a read stuck in the HDF5 library on corrupt bytes (the crash test's child) is an
+    # error after the stall timeout; the default's 30 s is for real reads of slow disks
+    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 2.0)
     buf = bytearray(small)
     kind = data.draw(st.sampled_from(["bytes", "truncate", "zero-block"]))
     if kind == "bytes":
@@ -100,8 +111,12 @@ def test_loading_is_lazy(tmp_path: Path) -> None:
         del g["q"]
         g.create_dataset("q", shape=(4_000_000, 7), dtype="<f8", chunks=(65536, 7), fillvalue=0.0)
         g["q"][-1] = 1.0  # materialize the last chunk so the file really is large-ish
+        g["q"].attrs["unit"] = "rad"  # as before: only q's data differ from its checksum
     t0 = time.perf_counter()
     with load_demos(path) as d:
         p = d["hit"]
         _ = d.primitives, d.robot_mjcf, p.n_samples
     assert time.perf_counter() - t0 < 0.5
+    # ... and reading it is refused at once: 224 MB declared, the file holds about 4 MB
+    with load_demos(path) as d, pytest.raises(DemosFileError, match=r"/primitives/hit/q: decl"):
+        _ = d["hit"].q

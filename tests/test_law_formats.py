@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from prioctl.errors import PrioctlError
+from prioctl.io.integrity import UnverifiedFileWarning
 from prioctl.io.laws import load_law
 from prioctl.io.layout import validate_file
 from prioctl.laws.fit import fit_law
@@ -34,7 +35,8 @@ def _states(rng: np.random.Generator, law, n: int = 40):  # type: ignore[no-unty
 def test_the_committed_law1_file_loads_and_runs_as_its_arrays_say() -> None:
     """u = u₀ + Σ_n ((φ_n − μ_n)/σ_n) θ_n, from the file's own arrays read with h5py."""
     assert validate_file(LAW1) == []
-    law = load_law(LAW1)
+    with pytest.warns(UnverifiedFileWarning, match="carries no checksums"):  # prioctl 0.1
+        law = load_law(LAW1)
     assert law.meta["format"] == "law/1" and law.meta["scaling"] == "per-level"
     assert law.meta["diagnostics"] is None
     q, qd, xdd = _states(np.random.default_rng(0), law)

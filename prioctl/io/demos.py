@@ -3,7 +3,15 @@
 One group per primitive under ``/primitives``; the robot MJCF, the scene and the preset
 are embedded under ``/robot``, so a file alone is enough to fit and to evaluate.  Writers
 go through :func:`prioctl.io.atomic.atomic_path`: a file appears complete or not at all,
-and appending copies the old file byte for byte before adding a group.
+and appending copies the old file byte for byte (after checking its checksums) before
+adding a group.  Every write ends with the checksum manifest of the whole file
+(:mod:`prioctl.io.integrity`).
+
+Reading (:func:`load_demos`) is lazy and checked: at open, a forked child reads the whole
+file once (a crash of the HDF5 library on corrupt bytes ends the child, not this process),
+then the manifest, every attribute and the embedded texts are checked; each array is
+checked (declared size before, SHA-256 after) when it is first read.  The costs are in
+:mod:`prioctl.io.integrity`.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prioctl.errors import PrioctlError, UnknownNameError
+from prioctl.io import integrity
 
 if TYPE_CHECKING:
     import h5py
@@ -29,6 +38,9 @@ if TYPE_CHECKING:
     FloatArray = NDArray[np.float64]
 
 FORMAT = "demos/1"
+
+ADVICE = "record it again or restore it"
+"""The end of a message about a damaged demonstrations file."""
 
 _UNITS = {"t": "s", "q": "rad", "qd": "rad/s", "u": "rad/s^2", "u0": "rad/s^2", "tau": "N m"}
 
@@ -176,6 +188,8 @@ def check_append_target(
     reads from the file's ``/teacher``)."""
     from prioctl.robot import mjcf_sha256
 
+    if not integrity.verify_file(path, error=DemosFileError, advice=ADVICE):
+        integrity.warn_unverified(path, "demonstrations")
     with open_demos_file(path) as f:
         fmt = f.attrs.get("prioctl_format")
         if fmt != FORMAT:
@@ -236,10 +250,13 @@ def write_demos(
 ) -> Path:
     """Write (or append) recordings atomically.
 
-    With ``append`` the existing file is copied byte for byte, its groups of the recorded
-    primitives are replaced and the others are left as they were.  Every primitive's
-    ``tasks`` group names every primitive of the file, so appending a primitive the other
-    groups have no trace of is refused by :func:`record` before any work is done.
+    With ``append`` the existing file is copied byte for byte, its checksums are checked
+    (:class:`DemosFileError` when they fail: its data would be kept), its groups of the
+    recorded primitives are replaced and the others are left as they were.  Every
+    primitive's ``tasks`` group names every primitive of the file, so appending a
+    primitive the other groups have no trace of is refused by :func:`record` before any
+    work is done.  The file's checksum manifest is computed anew over everything it holds,
+    so an appended-to file written before prioctl had checksums has them afterwards.
     """
     from prioctl.io.atomic import atomic_path
 
@@ -247,16 +264,30 @@ def write_demos(
     final = Path(path)
     with (
         atomic_path(final, copy_from=final if append else None) as tmp,
-        h5py.File(tmp, "r+" if append else "w") as f,
+        h5py.File(tmp, "r+" if append else "w", libver=integrity.WRITE_LIBVER) as f,
     ):
-        if not append:
+        if append:
+            _check_kept(f, final)
+        else:
             _write_header(f, preset, teacher)
         prims = f["primitives"]
         for name, rec in recordings.items():
             if name in prims:
                 del prims[name]
             _write_recording(prims, rec)
+        integrity.write_manifest(f)  # last: over whatever the file holds
     return final
+
+
+def _check_kept(f: Any, final: Path) -> None:
+    """Refuse to append to a file whose checksums fail (its data would be kept)."""
+    try:
+        checker = integrity.Checker(f)
+        problems = checker.problems()
+    except integrity._BadFileError as exc:
+        problems = [exc.problem]
+    if problems:
+        integrity.raise_as(problems[0], DemosFileError, final, ADVICE)
 
 
 # -- reading --------------------------------------------------------------------------------
@@ -288,19 +319,12 @@ def _open_h5(path: Path) -> h5py.File:
     return open_readonly(path, DemosFileError)
 
 
-def _read(ds: Any, where: str) -> NDArray[Any]:
+def _text(v: Any, where: str) -> str:
     try:
-        out: NDArray[Any] = ds[()]
-    except Exception as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DemosFileError(f"Cannot read {where}: {msg}") from None
-    return out
-
-
-def _text(ds: Any, where: str) -> str:
-    v = _read(ds, where)
-    if isinstance(v, bytes):
-        return v.decode("utf-8")
+        if isinstance(v, bytes):
+            return v.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DemosFileError(f"{where}: not valid UTF-8 text") from None
     if isinstance(v, str):
         return v
     raise DemosFileError(f"{where}: expected a string, got {type(v).__name__}")
@@ -322,15 +346,14 @@ class PrimitiveDemos:
                 ds = grp[rel]
             except KeyError:
                 raise DemosFileError(f"{self._where}/{rel} is missing") from None
-            arr = _read(ds, f"{self._where}/{rel}")
-            arr = np.asarray(arr)
+            arr = np.asarray(self._demos._data(ds, f"/primitives/{self.name}/{rel}"))
             arr.flags.writeable = False
             self._cache[rel] = arr
         return self._cache[rel]
 
     @property
     def n_samples(self) -> int:
-        return int(self._demos._group(f"primitives/{self.name}")["t"].shape[0])
+        return int(self.t.shape[0])
 
     @property
     def t(self) -> FloatArray:
@@ -438,8 +461,13 @@ class Demos:
         robot_sha256: hash of ``robot_mjcf``.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, isolate: bool = True) -> None:
         self.path = Path(path)
+        if isolate:
+            where = self.path
+            integrity.crash_test_file(
+                lambda: _open_h5(where), where=where, error=DemosFileError, advice=ADVICE
+            )
         self._f = _open_h5(self.path)
         try:
             fmt = self._f.attrs.get("prioctl_format")
@@ -454,15 +482,30 @@ class Demos:
                 raise DemosFileError(
                     f"{self.path}: not a demonstrations file (prioctl_format {fmt!r})"
                 )
+            try:
+                self._checker = integrity.Checker(self._f)
+                problems = self._checker.structure() + self._checker.attributes()
+            except integrity._BadFileError as exc:
+                problems = [exc.problem]
+            if problems:
+                integrity.raise_as(problems[0], DemosFileError, self.path, ADVICE)
+            if self._checker.manifest is None:
+                integrity.warn_unverified(self.path, "demonstrations", stacklevel=4)
             self.robot_sha256 = str(self._f.attrs.get("robot_sha256", ""))
             prims = self._group("primitives")
             self.primitives: tuple[str, ...] = tuple(prims.keys())
             if not self.primitives:
                 raise DemosFileError(f"{self.path}:/primitives holds no primitive")
-            self.robot_mjcf = _text(self._group("robot")["mjcf"], f"{self.path}:/robot/mjcf")
-            self.scene_mjcf = _text(self._group("robot")["scene"], f"{self.path}:/robot/scene")
-            self.preset_text = _text(self._group("robot")["preset"], f"{self.path}:/robot/preset")
-            self.mjcf_name = str(self._group("robot").attrs.get("mjcf_name", "robot.xml"))
+            robot = self._group("robot")
+            texts = {}
+            for key in ("mjcf", "scene", "preset"):
+                if key not in robot:
+                    raise DemosFileError(f"{self.path}:/robot/{key} is missing")
+                value = self._data(robot[key], f"/robot/{key}")
+                texts[key] = _text(value, f"{self.path}:/robot/{key}")
+            self.robot_mjcf, self.scene_mjcf = texts["mjcf"], texts["scene"]
+            self.preset_text = texts["preset"]
+            self.mjcf_name = str(robot.attrs.get("mjcf_name", "robot.xml"))
         except PrioctlError:
             self._f.close()
             raise
@@ -476,6 +519,13 @@ class Demos:
             return self._f[rel]
         except Exception:
             raise DemosFileError(f"{self.path}:/{rel} is missing or unreadable") from None
+
+    def _data(self, ds: Any, path: str) -> Any:
+        """A dataset's value: its declared size checked before reading, its checksum after."""
+        try:
+            return self._checker.dataset(ds, path)
+        except integrity._BadFileError as exc:
+            integrity.raise_as(exc.problem, DemosFileError, self.path, ADVICE)
 
     @cached_property
     def preset(self) -> Preset:
@@ -560,10 +610,20 @@ class Demos:
         self.close()
 
 
-def load_demos(path: str | os.PathLike[str]) -> Demos:
-    """Open a demonstrations file lazily: arrays are read when first accessed.
+def load_demos(path: str | os.PathLike[str], *, isolate: bool = True) -> Demos:
+    """Open a demonstrations file lazily: arrays are read (and their checksums checked)
+    when first accessed.
+
+    Args:
+        path: the file.
+        isolate: read the whole file once in a forked child first (where forking is safe:
+            Linux, no other Python threads), so that a crash or hang of the HDF5 library on
+            corrupt bytes is a :class:`DemosFileError` instead of the end of this process.
 
     Raises:
-        DemosFileError: missing, not HDF5, truncated, another format or a newer version.
+        DemosFileError: missing, not HDF5, truncated, another format or a newer version;
+            a checksum that fails (of an array: when it is read) or a declared size the
+            file cannot hold.  A file without checksums (written before prioctl had them)
+            opens with an :class:`~prioctl.io.integrity.UnverifiedFileWarning`.
     """
-    return Demos(path)
+    return Demos(path, isolate=isolate)

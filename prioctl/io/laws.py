@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from prioctl.errors import PrioctlError
-
-if TYPE_CHECKING:
-    from prioctl.laws.law import PrioritizedLaw
+from prioctl.io import integrity
+from prioctl.laws.law import Level, NystroemMap, PrioritizedLaw, register_writer
 
 FORMAT = "law/2"
 READS = ("law/1", "law/2")
@@ -46,7 +45,8 @@ def _attr_value(v: Any) -> Any:
 
 
 def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
-    """Write ``law`` atomically to ``path``."""
+    """Write ``law`` atomically to ``path`` (also ``law.save(path)``), with the checksum
+    manifest of :mod:`prioctl.io.integrity` over everything the file holds."""
     import h5py
 
     import prioctl
@@ -61,7 +61,10 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
 
             raise UnknownNameError(key, meta[key], valid, where="the law's meta")
     final = Path(path)
-    with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+    with (
+        atomic_path(final) as tmp,
+        h5py.File(tmp, "w", track_order=True, libver=integrity.WRITE_LIBVER) as f,
+    ):
         f.attrs["prioctl_format"] = FORMAT
         f.attrs["prioctl_version"] = prioctl.__version__
         f.attrs["created_utc"] = str(meta.get("created_utc", ""))
@@ -137,7 +140,11 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
                     s.attrs[key] = val
                 else:
                     s.create_dataset(key, data=np.asarray(val, dtype=np.float64))
+        integrity.write_manifest(f)  # last: over whatever the file holds
     return final
+
+
+register_writer(save_law)  # law.save(path); the law module never imports this one
 
 
 def _write_diagnostics(g: Any, diag: Any, folds: int) -> None:
@@ -155,17 +162,21 @@ def _write_diagnostics(g: Any, diag: Any, folds: int) -> None:
     g.create_dataset("samples", data=np.asarray(diag.samples, dtype=np.int64))
 
 
-def _read_diagnostics(g: Any) -> Any:
+def _read_diagnostics(g: Any, data: Any) -> Any:
     from prioctl.laws.diagnostics import TaskSpaceErrors
 
     return TaskSpaceErrors(
         primitives=tuple(str(_plain(x)) for x in g.attrs["primitives"]),
-        relative=g["task_error"][()],
-        absolute=g["task_error_absolute"][()],
-        xdd_rms=g["xdd_rms"][()],
-        joint=g["joint_error"][()],
-        samples=g["samples"][()],
+        relative=data(g, "task_error"),
+        absolute=data(g, "task_error_absolute"),
+        xdd_rms=data(g, "xdd_rms"),
+        joint=data(g, "joint_error"),
+        samples=data(g, "samples"),
     )
+
+
+ADVICE = "refit or restore it"
+"""The end of a message about a damaged law file."""
 
 
 def load_law(
@@ -176,8 +187,16 @@ def load_law(
     validate: bool = True,
     kernel_dtype: Any = None,
     source: str | None = None,
+    isolate: bool = True,
 ) -> PrioritizedLaw:
-    """Load a law file.
+    """Load a law file, checking every checksum of it (:mod:`prioctl.io.integrity`).
+
+    In order: the format; the checksum manifest and every member's declared size (a
+    member the file cannot hold is refused before anything is read); the layout
+    (``validate``); the levels' structure and the Nyström consistency; then every
+    checksum.  The first problem is the message (an earlier check's message also names
+    the first member whose checksum differs).  A file without checksums (written before
+    prioctl had them) loads with an :class:`~prioctl.io.integrity.UnverifiedFileWarning`.
 
     Args:
         path: a ``law/2`` (or ``law/1``) file, or the bytes of one
@@ -192,24 +211,41 @@ def load_law(
             of the offsets); a dtype given applies to every level.  ``control_batch`` is
             always float64.
         source: the name of the file the bytes came from, for messages (with bytes).
+        isolate: read the file once in a forked child first (where forking is safe: Linux,
+            no other Python threads), so that a crash or hang of the HDF5 library on corrupt
+            bytes is a :class:`LawFileError` instead of the end of this process.  It costs
+            about 40 ms per load (measured in :mod:`prioctl.io.integrity`);
+            ``isolate=False`` skips it.
 
     Raises:
         LawFileError: a file that is missing, not HDF5, of another format or a newer version,
-            or that fails validation.
+            that fails validation, or that is damaged (a checksum, a declared size).
         RobotMismatchError: ``robot_sha256`` differs and no override.
     """
-    import h5py
+    data = path if isinstance(path, bytes) else None
+    p = Path(source or "<law bytes>") if isinstance(path, bytes) else Path(path)
 
-    from prioctl.laws.law import Level, PrioritizedLaw
+    def open_file() -> Any:
+        return _open(p) if data is None else _open_bytes(data, p)
 
-    if isinstance(path, bytes):
-        p = Path(source or "<law bytes>")
-        f = _open_bytes(path, p)
-    else:
-        p = Path(path)
-        f = _open(p)
+    if isolate:
+        integrity.crash_test_file(open_file, data, where=p, error=LawFileError, advice=ADVICE)
+    law = _read_law(open_file(), p, validate, kernel_dtype, data)
+    if robot_sha256 is not None:
+        law.check_robot(robot_sha256, allow_mismatch=allow_robot_mismatch)
+    return law
+
+
+def _read_law(
+    f: Any, p: Path, validate: bool, kernel_dtype: Any, file_bytes: bytes | None = None
+) -> PrioritizedLaw:
+    """The law in an open file (closed on return), every check of :func:`load_law` done."""
     with f:
-        fmt = _plain(f.attrs.get("prioctl_format"))
+        try:
+            fmt = _plain(f.attrs.get("prioctl_format"))
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise LawFileError(f"Cannot read law {p} (corrupted?): {msg}") from None
         if fmt not in READS:
             if isinstance(fmt, str) and fmt.startswith("law/"):
                 raise LawFileError(
@@ -217,96 +253,126 @@ def load_law(
                     f"{', '.join(repr(x) for x in READS)}; upgrade prioctl"
                 )
             raise LawFileError(f"{p}: not a law file (prioctl_format {fmt!r})")
-        if validate:
-            from prioctl.io.layout import InvalidFileError, load_layout, require_valid
-
-            try:
-                require_valid(f, load_layout(fmt), where=str(p))
-            except InvalidFileError as exc:
-                raise LawFileError(str(exc)) from None
         try:
-            g = f["law"]
-            order = [str(x) for x in g.attrs["order"]]
-            names = [str(x) for x in g.attrs["primitives"]]
-            dims = [int(x) for x in g.attrs["primitive_dims"]]
-            ranked = []
-            for key in f["levels"]:
-                lg = f["levels"][key]
-                kernel = str(lg.attrs["kernel"])
-                info = {k[5:]: _plain(v) for k, v in lg.attrs.items() if k.startswith("info_")}
-                if "theta" not in lg and not ("support" in lg and "dual_coef" in lg):
-                    raise LawFileError(
-                        f"{p}:/levels/{key}: a level needs theta (linear) or support and "
-                        "dual_coef (kernel); the file is damaged: refit the law"
-                    )
-                nystroem = _read_nystroem(lg, p, key) if "nystroem" in lg else None
-                ranked.append(
-                    (
-                        int(lg.attrs["priority"]),
-                        Level(
-                            name=str(lg.attrs["name"]),
-                            inputs=tuple(str(x) for x in lg.attrs["inputs"]),
-                            input_dims=tuple(int(x) for x in lg.attrs["input_dims"]),
-                            mean=lg["scaler_mean"][()],
-                            scale=lg["scaler_scale"][()],
-                            theta=lg["theta"][()] if "theta" in lg else None,
-                            support=lg["support"][()] if "support" in lg else None,
-                            dual_coef=lg["dual_coef"][()] if "dual_coef" in lg else None,
-                            kernel=kernel if kernel != "none" else "linear",
-                            bandwidth=float(lg.attrs["bandwidth"]),
-                            info=info,
-                            whitening=(
-                                lg["scaler_whitening"][()] if "scaler_whitening" in lg else None
-                            ),
-                            nystroem=nystroem,
-                        ),
-                    )
+            checker = integrity.Checker(f, data=file_bytes)
+            problems = checker.problems()
+        except integrity._BadFileError as exc:
+            integrity.raise_as(exc.problem, LawFileError, p, ADVICE)
+        if checker.manifest is None:
+            integrity.warn_unverified(p, "law", stacklevel=4)
+        for problem in problems:  # sizes, unreadable members: nothing more is read
+            if problem.message not in integrity.CHECKSUM_MESSAGES:
+                integrity.raise_as(problem, LawFileError, p, ADVICE)
+
+        def data(grp: Any, name: str) -> Any:
+            """A dataset's value as read and checked above (never read twice)."""
+            return checker.dataset(grp[name], f"{grp.name}/{name}")
+
+        try:
+            law = _parse(f, p, fmt, validate, kernel_dtype, data)
+        except PrioctlError as exc:
+            if not problems:
+                raise
+            first = problems[0]
+            raise LawFileError(f"{exc}; and {first.path}: {first.message}") from None
+        if problems:
+            integrity.raise_as(problems[0], LawFileError, p, ADVICE)
+    return law
+
+
+def _parse(
+    f: Any, p: Path, fmt: str, validate: bool, kernel_dtype: Any, data: Any
+) -> PrioritizedLaw:
+    """Build the law from an open file whose members' declared sizes were checked;
+    ``data(group, name)`` is a dataset's value as the checks read it."""
+    if validate:
+        from prioctl.io.layout import InvalidFileError, load_layout, require_valid
+
+        try:
+            require_valid(f, load_layout(fmt), where=str(p), isolate=False)
+        except InvalidFileError as exc:
+            raise LawFileError(str(exc)) from None
+    try:
+        g = f["law"]
+        order = [str(x) for x in g.attrs["order"]]
+        names = [str(x) for x in g.attrs["primitives"]]
+        dims = [int(x) for x in g.attrs["primitive_dims"]]
+        ranked = []
+        for key in f["levels"]:
+            lg = f["levels"][key]
+            kernel = str(lg.attrs["kernel"])
+            info = {k[5:]: _plain(v) for k, v in lg.attrs.items() if k.startswith("info_")}
+            if "theta" not in lg and not ("support" in lg and "dual_coef" in lg):
+                raise LawFileError(
+                    f"{p}:/levels/{key}: a level needs theta (linear) or support and "
+                    "dual_coef (kernel); the file is damaged: refit the law"
                 )
-            levels = [lv for _, lv in sorted(ranked, key=lambda pair: pair[0])]
-            nul = f["nullspace"]
-            meta: dict[str, Any] = {k: _plain(v) for k, v in g.attrs.items()}
-            meta["format"] = fmt
-            if fmt == "law/1":  # prioctl 0.1: per-level scaling, the joint-space rule
-                meta["scaling"] = "per-level"
-                meta["rule"] = "joint"
-            meta["diagnostics"] = (
-                _read_diagnostics(f["diagnostics"]) if "diagnostics" in f else None
+            nystroem = _read_nystroem(lg, p, key, data) if "nystroem" in lg else None
+            ranked.append(
+                (
+                    int(lg.attrs["priority"]),
+                    Level(
+                        name=str(lg.attrs["name"]),
+                        inputs=tuple(str(x) for x in lg.attrs["inputs"]),
+                        input_dims=tuple(int(x) for x in lg.attrs["input_dims"]),
+                        mean=data(lg, "scaler_mean"),
+                        scale=data(lg, "scaler_scale"),
+                        theta=data(lg, "theta") if "theta" in lg else None,
+                        support=data(lg, "support") if "support" in lg else None,
+                        dual_coef=data(lg, "dual_coef") if "dual_coef" in lg else None,
+                        kernel=kernel if kernel != "none" else "linear",
+                        bandwidth=float(lg.attrs["bandwidth"]),
+                        info=info,
+                        whitening=(
+                            data(lg, "scaler_whitening") if "scaler_whitening" in lg else None
+                        ),
+                        nystroem=nystroem,
+                    ),
+                )
             )
-            for key in ("created_utc", "demos_sha256", "preset_name"):
-                meta[key] = _plain(f.attrs.get(key, ""))
-            for key in ("mjcf", "scene", "preset"):
-                val = f["robot"][key][()]
-                meta[f"robot_{key}"] = val.decode() if isinstance(val, bytes) else str(val)
-            meta["mjcf_name"] = _plain(f["robot"].attrs.get("mjcf_name", "robot.xml"))
-            if "selection" in f:
-                s = f["selection"]
-                meta["selection"] = {k: s[k][()] for k in s} | {
-                    k: _plain(v) for k, v in s.attrs.items()
-                }
-            law = PrioritizedLaw(
-                order=order,
-                primitives=dict(zip(names, dims, strict=True)),
-                levels=levels,
-                q0=nul.attrs["q0"],
-                kp=nul.attrs["kp"],
-                kd=nul.attrs["kd"],
-                robot_sha256=str(f.attrs["robot_sha256"]),
-                meta=meta,
-                kernel_dtype=kernel_dtype,
-                command_range=(
-                    np.stack([g.attrs["command_min"], g.attrs["command_max"]])
-                    if "command_min" in g.attrs and "command_max" in g.attrs
-                    else None
-                ),
-            )
-        except PrioctlError:
-            raise
-        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise LawFileError(f"Cannot read law {p}: {msg}") from None
-    if robot_sha256 is not None:
-        law.check_robot(robot_sha256, allow_mismatch=allow_robot_mismatch)
-    del h5py
+        levels = [lv for _, lv in sorted(ranked, key=lambda pair: pair[0])]
+        nul = f["nullspace"]
+        meta: dict[str, Any] = {k: _plain(v) for k, v in g.attrs.items()}
+        meta["format"] = fmt
+        if fmt == "law/1":  # prioctl 0.1: per-level scaling, the joint-space rule
+            meta["scaling"] = "per-level"
+            meta["rule"] = "joint"
+        meta["diagnostics"] = (
+            _read_diagnostics(f["diagnostics"], data) if "diagnostics" in f else None
+        )
+        for key in ("created_utc", "demos_sha256", "preset_name"):
+            meta[key] = _plain(f.attrs.get(key, ""))
+        for key in ("mjcf", "scene", "preset"):
+            val = data(f["robot"], key)
+            meta[f"robot_{key}"] = val.decode() if isinstance(val, bytes) else str(val)
+        meta["mjcf_name"] = _plain(f["robot"].attrs.get("mjcf_name", "robot.xml"))
+        if "selection" in f:
+            s = f["selection"]
+            meta["selection"] = {k: data(s, k) for k in s} | {
+                k: _plain(v) for k, v in s.attrs.items()
+            }
+        command_range = (
+            np.stack([g.attrs["command_min"], g.attrs["command_max"]])
+            if "command_min" in g.attrs and "command_max" in g.attrs
+            else None
+        )
+        law = PrioritizedLaw(
+            order=order,
+            primitives=dict(zip(names, dims, strict=True)),
+            levels=levels,
+            q0=nul.attrs["q0"],
+            kp=nul.attrs["kp"],
+            kd=nul.attrs["kd"],
+            robot_sha256=str(f.attrs["robot_sha256"]),
+            meta=meta,
+            kernel_dtype=kernel_dtype,
+            command_range=command_range,
+        )
+    except PrioctlError:
+        raise
+    except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise LawFileError(f"Cannot read law {p}: {msg}") from None
     return law
 
 
@@ -314,19 +380,17 @@ NYSTROEM_RTOL = 1e-9
 """Relative tolerance of ``dual_coef = projection @ weights`` in a Nyström level."""
 
 
-def _read_nystroem(lg: Any, p: Path, key: str) -> Any:
+def _read_nystroem(lg: Any, p: Path, key: str, data: Any) -> NystroemMap:
     """A Nyström level's map, checked against the level's dual coefficients (the law runs
     on ``dual_coef``; a file whose parts disagree with it is refused)."""
-    from prioctl.laws.law import NystroemMap
-
     g = lg["nystroem"]
     where = f"{p}:/levels/{key}/nystroem"
     nm = NystroemMap(
-        projection=np.asarray(g["projection"][()], dtype=np.float64),
-        weights=np.asarray(g["weights"][()], dtype=np.float64),
-        landmark_index=np.asarray(g["landmark_index"][()], dtype=np.int64),
+        projection=np.asarray(data(g, "projection"), dtype=np.float64),
+        weights=np.asarray(data(g, "weights"), dtype=np.float64),
+        landmark_index=np.asarray(data(g, "landmark_index"), dtype=np.int64),
     )
-    dual = lg["dual_coef"][()] if "dual_coef" in lg else None
+    dual = data(lg, "dual_coef") if "dual_coef" in lg else None
     P, w = nm.projection, nm.weights
     if dual is None or P.ndim != 2 or w.ndim != 2 or P.shape[1] != w.shape[0]:
         raise LawFileError(

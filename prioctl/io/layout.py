@@ -8,7 +8,10 @@ attribute ``prioctl_format`` (e.g. ``demos/1``) names the layout a file follows.
 :class:`Issue` (an HDF5 path and a message); it never raises for a bad file, whether
 missing, not HDF5, truncated or corrupted.  :func:`validate` does the same for a file
 that is already open, and :func:`require_valid` turns the issues into one
-:class:`InvalidFileError` for the loaders.
+:class:`InvalidFileError` for the loaders.  :func:`validate_file` also checks the file's
+checksum manifest (``prioctl.io.integrity``): a digest that differs, a member it does not
+list or lists but the file lacks, a declared size the file cannot hold are issues at the
+member's path (a file without a manifest, written before prioctl had one, has none).
 
 Order of the walk, which decides where a dimension symbol is bound (its first use): in
 each group the layout's attributes, then its datasets (both in layout order), then its
@@ -41,13 +44,14 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import h5py
 import numpy as np
 import numpy.typing as npt
 
 from prioctl.errors import PrioctlError, UnknownNameError
+from prioctl.io.integrity import Raw, declared_problem, raw_reader, vlen_problem
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -640,8 +644,10 @@ class _Walker:
         self.sink = sink
         self.format: str | None = layout.get("format")
         self.file_size: int | None = None
+        self.raw: Raw | None = None
         with contextlib.suppress(*_READ_ERRORS):
             self.file_size = int(root.file.id.get_filesize())
+            self.raw = raw_reader(root.file)
 
     def add(self, path: str, message: str) -> None:
         self.sink.add(Issue(path, _one_line(message)))
@@ -747,6 +753,10 @@ class _Walker:
             return
         if shape is None:
             self.add(path, f"empty attribute (null dataspace), expected {_expected(spec)}")
+            return
+        too_big = declared_problem(shape, dt, file_size=self.file_size)
+        if too_big is not None:
+            self.add(path, too_big)
             return
         want = spec.get("dtype", "")
         problem = _dtype_problem(dt, want)
@@ -864,6 +874,10 @@ class _Walker:
                 "the file is corrupt or was not completely written",
             )
             return True
+        problem = declared_problem(shape, dt, file_size=None)  # the memory budget
+        if problem is not None:
+            self.add(path, problem)
+            return True
         return False
 
     def dataset_values(
@@ -882,6 +896,15 @@ class _Walker:
             return
         if self._implausible(obj, path, shape, dt) or not self.step("values", path):
             return
+        if is_text and self.raw is not None and self.file_size is not None:
+            try:
+                too_long = vlen_problem(obj, self.raw, self.file_size)
+            except _READ_ERRORS as exc:
+                self.unreadable(path, exc)
+                return
+            if too_long is not None:
+                self.add(path, too_long)
+                return
         checks = _Values(spec)
         reader = obj.asstr() if is_text else obj
         for sel in _blocks(shape, _BLOCK_ELEMENTS):
@@ -1029,9 +1052,10 @@ def _isolated(job: Callable[[_Sink], object], isolate: bool) -> tuple[list[Issue
             return sink.issues, None
     skip: dict[str, tuple[str, str]] = {}
     for _ in range(_MAX_RERUNS + 1):
-        finished, issues, result, last, why = _run_child(job, skip)
+        finished, issues, result, last, stop = _run_child(job, skip)
         if finished:
             return issues, result
+        why = stop.text()
         key, path = last if last is not None else ("open /", "/")
         if key in skip:
             break
@@ -1042,10 +1066,31 @@ def _isolated(job: Callable[[_Sink], object], isolate: bool) -> tuple[list[Issue
     return [*issues, Issue(path, why)], None
 
 
+class _Stop(NamedTuple):
+    """How a forked check ended when it did not finish."""
+
+    stalled: bool
+    signal: int | None
+    code: int | None
+
+    def text(self) -> str:
+        if self.stalled:
+            return (
+                f"reading it made no progress for {_STALL_SECONDS:g} s (the HDF5 library is "
+                "stuck on corrupt data); skipped"
+            )
+        if self.signal is not None:
+            return (
+                f"reading it crashed the HDF5 library ({_signal_name(self.signal)}); "
+                "the file is corrupt here"
+            )
+        return f"the validating process stopped with status {self.code}"
+
+
 def _run_child(
     job: Callable[[_Sink], object], skip: Mapping[str, tuple[str, str]]
-) -> tuple[bool, list[Issue], object, tuple[str, str] | None, str]:
-    """One forked run: (finished, issues, result, last step announced, why it stopped)."""
+) -> tuple[bool, list[Issue], object, tuple[str, str] | None, _Stop]:
+    """One forked run: (finished, issues, result, last step announced, how it stopped)."""
     read_fd, write_fd = os.pipe()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork" (3.12+)
@@ -1104,18 +1149,12 @@ def _run_child(
                 os.kill(pid, signal.SIGKILL)
         _, status = os.waitpid(pid, 0)
     if stalled:
-        why = (
-            f"reading it made no progress for {_STALL_SECONDS:g} s (the HDF5 library is "
-            "stuck on corrupt data); skipped"
-        )
+        stop = _Stop(True, None, None)
     elif os.WIFSIGNALED(status):
-        why = (
-            f"reading it crashed the HDF5 library ({_signal_name(os.WTERMSIG(status))}); "
-            "the file is corrupt here"
-        )
+        stop = _Stop(False, os.WTERMSIG(status), None)
     else:
-        why = f"the validating process stopped with status {os.waitstatus_to_exitcode(status)}"
-    return finished, issues, result, last, why
+        stop = _Stop(False, None, os.waitstatus_to_exitcode(status))
+    return finished, issues, result, last, stop
 
 
 # --------------------------------------------------------------------------- public checks
@@ -1227,12 +1266,34 @@ def _check_open(h5: Any, expect: str | None, sink: _Sink) -> None:
             return
     if value is not None and value in SUPPORTED_FORMATS:
         _walk(h5, load_layout(value), sink)
+        _check_integrity(h5, sink)
     elif expected is not None and parsed is None:
         _walk(h5, load_layout(expected), sink)  # reports the bad format itself
     elif problem is not None:
         sink.add(problem)
     elif value is not None:
         sink.add(Issue(path, _unsupported_format(value)))
+
+
+def _check_integrity(h5: Any, sink: _Sink) -> None:
+    """The issues of the file's checksum manifest (``prioctl.io.integrity``): digests that
+    differ, members it does not list or lists but the file lacks, declared sizes the file
+    cannot hold.  A file without a manifest (written before prioctl had one) has none."""
+    from prioctl.io import integrity
+
+    before = integrity._STEP
+    integrity._STEP = lambda path: sink.step("digest", path)
+    try:
+        try:
+            checker = integrity.Checker(h5)
+            problems = [] if checker.manifest is None else checker.problems()
+        except integrity._BadFileError as exc:
+            problems = [exc.problem]
+    finally:
+        integrity._STEP = before
+    for problem in problems:
+        if problem.message:  # an empty one: a read skipped after a crash, reported there
+            sink.add(Issue(problem.path, problem.message))
 
 
 def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:

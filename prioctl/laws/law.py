@@ -10,7 +10,7 @@ controller without MuJoCo, Pinocchio, scikit-learn or numba.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -537,11 +537,29 @@ class PrioritizedLaw:
             )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the law to a ``law/2`` HDF5 file (atomically)."""
-        from prioctl.io.laws import save_law
+        """Write the law to a ``law/2`` HDF5 file (atomically): ``prioctl.io.laws.save_law``.
 
-        return save_law(self, path)
+        This module stays below the file layer: ``prioctl.io`` imports it (never the
+        reverse) and registers its writer here when it is imported, as it is by
+        ``fit_law`` and ``load_law``.
+        """
+        if _WRITERS:
+            return _WRITERS[-1](self, path)
+        raise PrioctlError(
+            "No law file writer is loaded: import prioctl.io (or call "
+            "prioctl.io.laws.save_law(law, path))"
+        )
 
     def __repr__(self) -> str:
         kind = "kernel" if any(lv.is_kernel for lv in self.levels) else "linear"
         return f"PrioritizedLaw(order={','.join(self.order)!r}, {kind}, levels={len(self.levels)})"
+
+
+_WRITERS: list[Callable[[PrioritizedLaw, str | os.PathLike[str]], Path]] = []
+
+
+def register_writer(write: Callable[[PrioritizedLaw, str | os.PathLike[str]], Path]) -> None:
+    """Make ``write`` what :meth:`PrioritizedLaw.save` calls (the file layer's
+    ``prioctl.io.laws.save_law``, registered when ``prioctl.io`` is imported)."""
+    if write not in _WRITERS:
+        _WRITERS.append(write)
