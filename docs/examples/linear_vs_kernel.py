@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             },
         }
         with prioctl.load_demos(path) as demos:
+            # untimed: the first fit of a process compiles prioctl's numba kernels and imports
+            # SciPy, which would land in whichever fit is timed first
+            prioctl.fit_law(demos, order, seed=a.seed, lam=1.0, folds=2, progress=False)
             for name, opts in fits.items():
                 t0 = time.perf_counter()
                 law = prioctl.fit_law(demos, order, seed=a.seed, **opts)
