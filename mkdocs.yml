@@ -53,6 +53,7 @@ nav:
       - Your own robot: examples/own_robot.md
       - Linear against kernel: examples/linear_vs_kernel.md
       - Exhaustive against greedy search: examples/search.md
+      - A real robot's logs: examples/import_log.md
   - Ordering search and Table I: search.md
   - The study behind the defaults: study.md
   - Pictures of episodes: render.md
