@@ -228,4 +228,4 @@ def export_cmd(
     )
     if not quiet:
         for f in files:
-            click.echo(f"wrote {f}")
+            click.echo(f"wrote {f} and {f.with_name(f.stem + '.segments.csv').name}")

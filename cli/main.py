@@ -12,6 +12,7 @@ line, ``prioctl: interrupted (SIGINT)``, and exit status 128 + the signal's numb
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
@@ -94,6 +95,12 @@ class PrioctlGroup(click.Group):
             raise
         except PrioctlError as exc:
             raise click.ClickException(str(exc)) from None
+        except BrokenPipeError:  # `prioctl inspect f.h5 | head`: the reader has gone
+            import os
+            import sys
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            ctx.exit(141)  # 128 + SIGPIPE, as a shell reports a pipe's writer
         except OSError as exc:
             where = f" {exc.filename}" if exc.filename else ""
             raise click.ClickException(f"{exc.strerror or exc}{where}") from None
@@ -142,7 +149,26 @@ def _register() -> None:
 _register()
 
 
+def _one_line_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    """Library warnings as ``warning: …`` on one line (no source file and line)."""
+    import sys
+
+    text = " ".join(str(message).split())
+    with contextlib.suppress(OSError):
+        (file or sys.stderr).write(f"warning: {text}\n")
+
+
 def main() -> None:
     """Console-script entry point."""
+    import warnings
+
     install_signal_handlers()
+    warnings.showwarning = _one_line_warning
     cli(prog_name="prioctl")

@@ -7,7 +7,8 @@ What a simulated teacher knows and a log does not is derived, by stated rules:
 
 * **Joints** are matched by name to the preset's robot (``joints=`` gives the log's names
   for the robot's joints, in the robot's order).  Positions are radians: a joint whose
-  values leave ±2π but would fit its range in degrees is refused as degrees.
+  values leave the model's joint range (by more than 0.1 rad) is refused, as degrees when
+  they would fit the range in degrees.
 * **Velocities** q̇: the log's, else the Savitzky–Golay first derivative of q
   (``scipy.signal.savgol_filter``, window ``sg_window`` samples, polynomial order
   ``sg_order``, on each run of evenly spaced samples).
@@ -797,7 +798,7 @@ def export_demos(
         force: replace files of the same names in ``output``.
 
     Returns:
-        the files written.
+        the log files written (each with its ``<primitive>.segments.csv`` beside it).
     """
     from prioctl.io.atomic import check_output_dir, staged_folder
     from prioctl.io.demos import load_demos
@@ -823,10 +824,15 @@ def export_demos(
         with staged_folder(out) as work:
             for n in names:
                 jl = recording_log(d, n, fields)
+                described = {
+                    "qd": "qd_ [rad/s]",
+                    "qdd": "qdd_ commanded [rad/s^2]",
+                    "tau": "tau_ applied [N m]",
+                    "xdd": "xdd_<primitive>.<component> desired task acceleration",
+                }
                 comment = (
-                    f"prioctl export of primitive {n} from {Path(d.path).name}; "
-                    "columns: t [s], q_ [rad], qd_ [rad/s], qdd_ commanded [rad/s^2], "
-                    "tau_ applied [N m], xdd_<primitive>.<component> desired task acceleration"
+                    f"prioctl export of primitive {n} from {Path(d.path).name}; columns: "
+                    + ", ".join(["t [s]", "q_ [rad]"] + [described[f] for f in fields])
                 )
                 write_log(jl, work / f"{n}{EXPORT_SUFFIX[fmt]}", fmt, comment=comment)
                 v = d[n].variants

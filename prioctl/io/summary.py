@@ -30,7 +30,7 @@ def _provenance(a: dict[str, object]) -> list[str]:
         if get("differentiator") != "none"
         else ""
     )
-    return [
+    lines = [
         f"from {get('source')} ({get('format')}{', topic ' + topic if topic else ''}, "
         f"sha256 {get('sha256')[:16]}…, {float(get('rate')):g} Hz) by prioctl "
         f"{get('prioctl_version')}",
@@ -38,6 +38,16 @@ def _provenance(a: dict[str, object]) -> list[str]:
         f"task accelerations {get('task_targets')}{sg}",
         f"variants  {get('variants')}",
     ]
+    for key, label in (
+        ("command_topic", "commands  from topic"),
+        ("target_topic", "targets   from topic"),
+        ("resampled_runs", "resampled runs (uneven time steps):"),
+        ("samples_left_out", "samples left out (outside the segments):"),
+    ):
+        value = get(key)
+        if value not in ("?", "0", ""):
+            lines.append(f"{label} {value}")
+    return lines
 
 
 def summarize_demos(path: str | os.PathLike[str]) -> list[str]:
@@ -71,7 +81,8 @@ def summarize_demos(path: str | os.PathLike[str]) -> list[str]:
             clipped = int(np.count_nonzero(pd.clipped))
             dur = float(pd.t[-1] - pd.t[0]) + (float(pd.t[1] - pd.t[0]) if n > 1 else 0.0)
             head = (
-                f"primitive   {name}: {n} samples, {dur:.2f} s, {nvar} variants, "
+                f"primitive   {name}: {n} samples, {dur:.2f} s, {nvar} variant"
+                f"{'s' * (nvar != 1)}, "
                 f"{clipped} clipped, "
             )
             if pd.imported:
