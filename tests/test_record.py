@@ -37,7 +37,9 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
     with h5py.File(path, "r") as f:
 
         def visit(name: str, obj: object) -> None:
-            if isinstance(obj, h5py.Dataset):
+            # /integrity holds the checksums of every member, created_utc's among them:
+            # a file written at another second has another manifest, the same data
+            if isinstance(obj, h5py.Dataset) and not name.startswith("integrity"):
                 out[name] = obj[()]
 
         f.visititems(visit)
@@ -159,7 +161,7 @@ def test_round_trip_write_load_write_is_identical(demos_path: Path, tmp_path: Pa
         def attrs(f: h5py.File) -> dict[str, dict[str, object]]:
             out: dict[str, dict[str, object]] = {}
             f.visititems(lambda n, o: out.__setitem__(n, {k: o.attrs[k] for k in o.attrs}))
-            return out
+            return {k: v for k, v in out.items() if not k.startswith("integrity")}
 
         ta, tb = attrs(fa), attrs(fb)
         assert ta.keys() == tb.keys()
