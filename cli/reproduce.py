@@ -15,7 +15,7 @@ from .scheduler import dask_executor, scheduler_options
 @click.option(
     "--quick",
     is_flag=True,
-    help="A smoke run (about 30 s): 3 s recordings, 3 episodes, cap 5, two λ points. "
+    help="A smoke run (about a minute): 3 s recordings, 3 episodes, cap 5, two λ points. "
     "Its numbers are not a result.",
 )
 @click.option(

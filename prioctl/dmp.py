@@ -620,7 +620,7 @@ class DMPRunner:
         if not 0.0 < dt < math.inf:
             raise InvalidParameterError("dt", "DMPRunner.step", "a finite number > 0", dt)
         h = dt / self._nsub
-        s = cast(FloatArray, self.s + (self.tau * h) * self._kgrid)
+        s = self.s + (self.tau * h) * self._kgrid
         m, b = self._system(s)
         y, k1 = self._y, self._k
         for j in range(0, 2 * self._nsub, 2):

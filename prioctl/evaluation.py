@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
+from prioctl.environment import environment
 from prioctl.errors import InvalidParameterError, PrioctlError
 
 if TYPE_CHECKING:
@@ -578,6 +579,7 @@ class Evaluation:
             "mean_apex_error": [None if np.isnan(x) else x for x in self.mean_apex_error],
             "seed": self.seed,
             "cap": self.cap,
+            "environment": environment(),
         }
 
 

@@ -638,17 +638,18 @@ def import_log(
         primitive: which of the preset's primitives the log demonstrates.
         preset: the preset (its robot, tasks and null-space gains).
         fmt: ``csv``, ``npz``, ``rosbag`` or ``mcap`` (default: from the file name).
-        topic, command_topic, target_topic: bags: the ``sensor_msgs/JointState`` topic
-            (default ``/joint_states``), commanded accelerations (``/joint_commands``) and
-            desired task accelerations (``/task_targets``), both
-            ``trajectory_msgs/JointTrajectory``.
+        topic: bags: the ``sensor_msgs/JointState`` topic (default ``/joint_states``).
+        command_topic: bags: the commanded accelerations (default ``/joint_commands``,
+            ``trajectory_msgs/JointTrajectory``).
+        target_topic: bags: the desired task accelerations (default ``/task_targets``,
+            ``trajectory_msgs/JointTrajectory``).
         joints: the log's names of the robot's joints, in the robot's order (default: the
             log uses the robot's names).
         segments: a file of ``start,stop`` times [s], one variant each (default: cut at
             pauses, :data:`PAUSE_RULE`).
-        sg_window, sg_order: the Savitzky–Golay window [samples, odd] and polynomial order
-            used where velocities or accelerations are differentiated (default window:
-            :func:`default_sg_window`).
+        sg_window: the Savitzky–Golay window [samples, odd] used where velocities or
+            accelerations are differentiated (default: :func:`default_sg_window`).
+        sg_order: the Savitzky–Golay polynomial order.
         append: add the primitive to an existing demonstrations file of the same robot.
         overwrite: with ``append``, replace a primitive the file already holds.
         force: replace an existing output file.

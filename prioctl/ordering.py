@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prioctl.environment import environment
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
 
 if TYPE_CHECKING:
@@ -198,6 +199,7 @@ class SearchResult:
             "episodes_spent": self.episodes_spent,
             "wall_time": self.wall_time,
             "settings": {k: _jsonable(v) for k, v in self.settings.items()},
+            "environment": environment(),
         }
 
     def lines(self) -> list[str]:

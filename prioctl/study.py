@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prioctl.environment import environment, environment_line
 from prioctl.errors import InvalidParameterError, PrioctlError
 
 if TYPE_CHECKING:
@@ -624,6 +625,7 @@ def _report(
         )
     return {
         "prioctl": prioctl.__version__,
+        "environment": environment(),
         "smoke_run": cfg.quick,
         "config": {
             **{k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()},
@@ -715,7 +717,11 @@ def table_markdown(rep: dict[str, Any]) -> str:
         for f in rep[key]:
             verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
             lines.append(f"- **{f['claim']}**: {verdict}. {f['text']}")
-    lines += ["", f"Wall time {rep['wall_time']:.0f} s; prioctl {rep['prioctl']}.", ""]
+    env = rep.get("environment")
+    lines += ["", f"Wall time {rep['wall_time']:.0f} s; prioctl {rep['prioctl']}."]
+    if env:
+        lines += ["", "Made with " + environment_line(env) + "."]
+    lines.append("")
     return "\n".join(lines)
 
 

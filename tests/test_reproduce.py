@@ -19,6 +19,7 @@ from prioctl.study import (
     findings,
     reproduce,
 )
+from tests import reference
 
 OUTPUTS = [
     "table.md", "table.json", "table.csv", "table.png",
@@ -31,7 +32,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     from cli.main import cli
 
     out = tmp_path_factory.mktemp("repro") / "results"
-    r = CliRunner().invoke(cli, ["reproduce", "--quick", "--quiet", "-o", str(out)])
+    r = CliRunner().invoke(cli, [*reference.QUICK_ARGS, "-o", str(out)])
     assert r.exit_code == 0, r.output
     return out, r.output
 
@@ -73,6 +74,10 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
             assert r["hyperparameters"]["rule"] == "joint"
             assert "lam" in r["hyperparameters"]
     assert rep["comparison_level"] in rep["levels"]
+    from prioctl.environment import environment, environment_line
+
+    assert rep["environment"] == environment()  # what the table was made with
+    assert environment_line(environment()) in (out / "table.md").read_text()
     # the rule: the oracle's own numbers decide the level
     oracle = next(r for r in rep["rows"] if r["row"] == "oracle")
     means = {lv: oracle["levels"][lv]["mean"] for lv in rep["levels"]}
@@ -98,6 +103,77 @@ def test_same_table_for_jobs(tmp_path: Path) -> None:
     assert {k: v for k, v in a.items() if k not in strip} == {
         k: v for k, v in b.items() if k not in strip
     }
+
+
+# -- the reference run -----------------------------------------------------------------------
+def _check_environment(ref: dict) -> None:
+    """Skip (outside CI, or with PRIOCTL_UNLOCKED=1) where the installed packages the
+    episodes depend on are not the reference's: the lock's test says why."""
+    import os
+
+    from prioctl.environment import environment
+
+    diff = reference.environment_differences(ref, environment())
+    if diff and (os.environ.get("PRIOCTL_UNLOCKED") == "1" or not os.environ.get("CI")):
+        pytest.skip("not the reference's environment: " + ", ".join(diff))
+
+
+def test_quick_equals_the_reference(quick: tuple[Path, str]) -> None:
+    """A fresh ``reproduce --quick`` gives exactly the committed per-episode hits."""
+    out, _ = quick
+    ref = json.loads(reference.REFERENCE.read_text(encoding="utf-8"))
+    _check_environment(ref)
+    fresh = reference.reference_of(json.loads((out / "table.json").read_text()))
+    moved = reference.moved(ref, fresh)
+    assert not moved, (
+        f"reproduce --quick moved from {reference.REFERENCE.name} in {len(moved)} place(s): "
+        + "; ".join(moved[:20])
+        + f". If the change is meant, regenerate the reference with `{reference.REGENERATE}` "
+        "and commit it with the change."
+    )
+
+
+def test_reference_names_a_moved_episode(quick: tuple[Path, str]) -> None:
+    """One episode replayed with another seed: the comparison fails, naming that row,
+    level and episode (and nothing else)."""
+    from dataclasses import replace
+
+    from prioctl.evaluation import LawBytes, episode_tasks, run_episode_task
+    from prioctl.io.laws import load_law
+
+    out, _ = quick
+    rep = json.loads((out / "table.json").read_text())
+    ref = reference.reference_of(rep)
+    row = next(r for r in rep["rows"] if r["row"] == "hit-move-orient" and r["model"] == "linear")
+    key = reference.row_key(row)
+    path = out / "laws" / "hit-move-orient__linear.h5"
+    law = load_law(path)
+    level = "extreme"  # a hard rung: few episodes there keep the cap
+    _, _, _, tasks = episode_tasks(
+        "hit-move-orient",
+        law,
+        range(len(row["levels"][level]["hits"])),
+        preset=None,
+        seed=rep["config"]["seed"],
+        cap=rep["config"]["cap"],
+        level=level,
+        allow_robot_mismatch=False,
+        keep_trajectory=False,
+        law_bytes=LawBytes.of(path.read_bytes()),
+    )
+    k = 1
+    assert run_episode_task(tasks[k]).hits == ref["rows"][key]["levels"][level][k]
+    for other in range(1000, 1040):  # another seed for episode k alone
+        hits = run_episode_task(replace(tasks[k], seed=other)).hits
+        if hits != ref["rows"][key]["levels"][level][k]:
+            break
+    else:
+        pytest.fail("40 other seeds gave the same hits: the test could not move an episode")
+    fresh = json.loads(json.dumps(ref))
+    fresh["rows"][key]["levels"][level][k] = hits
+    moved = reference.moved(ref, fresh)
+    was = ref["rows"][key]["levels"][level][k]
+    assert moved == [f"{key} at {level}, episode {k}: {was} → {hits} hits"]
 
 
 # -- the findings, decided from numbers ----------------------------------------------------

@@ -325,6 +325,9 @@ def test_cli_json_and_outputs(demos: Path, tmp_path: Path) -> None:
     assert d["level_fits"] == 15 and d["orders_fitted"] == 6 and d["orders_evaluated"] == 2
     assert len(list((out / "laws").glob("*.h5"))) == 2
     assert json.loads((out / "search.json").read_text())["best"] == d["best"]
+    from prioctl.environment import environment
+
+    assert d["environment"] == environment()  # what the result was made with
 
 
 def test_bouncing5_splits_the_three_primitives() -> None:

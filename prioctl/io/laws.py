@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from prioctl.environment import KEYS as ENV_KEYS
+from prioctl.environment import environment
 from prioctl.errors import PrioctlError
 from prioctl.io import integrity
 from prioctl.laws.law import Level, NystroemMap, PrioritizedLaw, register_writer
@@ -90,6 +92,10 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
         if law.command_range is not None:  # what check_output() trusts the law with
             g.attrs["command_min"] = law.command_range[0]
             g.attrs["command_max"] = law.command_range[1]
+        # what the law was fitted with (prioctl.environment); a loaded law keeps its own
+        env = meta.get("environment") or environment()
+        for key in ENV_KEYS:
+            g.attrs[f"env_{key}"] = str(env.get(key, "unknown"))
         g.attrs["feature_layout"] = (
             "phi = [xdd of the level's inputs..., qd, q, 1]; linear level: "
             "du = ((phi - scaler_mean) / scaler_scale) @ theta; kernel level: "
@@ -334,6 +340,10 @@ def _parse(
         nul = f["nullspace"]
         meta: dict[str, Any] = {k: _plain(v) for k, v in g.attrs.items()}
         meta["format"] = fmt
+        env = {k[4:]: str(meta.pop(k)) for k in list(meta) if k.startswith("env_")}
+        pos = {k: i for i, k in enumerate(ENV_KEYS)}
+        env = dict(sorted(env.items(), key=lambda kv: (pos.get(kv[0], len(pos)), kv[0])))
+        meta["environment"] = env or None  # None: a file from before the environment
         if fmt == "law/1":  # prioctl 0.1: per-level scaling, the joint-space rule
             meta["scaling"] = "per-level"
             meta["rule"] = "joint"

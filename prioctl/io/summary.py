@@ -123,6 +123,13 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
         f"nullspace   q0 {np.array2string(law.q0, precision=3, separator=', ')}  "
         f"kp {np.unique(law.kp)} kd {np.unique(law.kd)}",
     ]
+    env = m.get("environment")
+    if env:
+        from prioctl.environment import environment_line
+
+        out.append(f"fitted with {environment_line(env)}")
+    else:
+        out.append("fitted with (not recorded: a file from before prioctl stored it)")
     for k, lev in enumerate(law.levels):
         if lev.theta is not None:
             what = f"theta {lev.theta.shape}"

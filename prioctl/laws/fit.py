@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prioctl.environment import environment
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
 from prioctl.laws.diagnostics import TaskSpaceErrors, errors_from_sums, task_kinematics
 from prioctl.laws.law import Level, PrioritizedLaw
@@ -901,6 +902,7 @@ def _fit_problem(
         "robot_preset": demos.preset_text,
         "mjcf_name": demos.mjcf_name,
         "selection": selection,
+        "environment": environment(),
     }
     return PrioritizedLaw(
         order=seq,
