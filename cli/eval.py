@@ -151,6 +151,14 @@ def eval_cmd(
         f"(cap {d['cap']}, seed {seed})"
     )
     click.echo(f"hits per episode: {' '.join(str(h) for h in d['hits'])}")
+    rate, (rlo, rhi) = d["miss_rate"], d["miss_rate_ci95"]
+    if rate is not None:
+        exp = d["expected_hits"]
+        click.echo(
+            f"per-hit miss rate {rate:.4f} (95 % {rlo:.4f}–{rhi:.4f}; {d['at_cap']} of "
+            f"{len(d['hits'])} episodes kept the cap); expected hits before a miss "
+            + ("∞ (no miss)" if exp is None else f"{exp:.1f}")
+        )
     te = d.get("task_error") or {}
     if te:
         cells = ", ".join(f"{k} {v:.3f}" for k, v in te.items() if k != "mean")

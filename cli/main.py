@@ -122,6 +122,7 @@ def cli() -> None:
 
 
 def _register() -> None:
+    from .compare import compare_cmd
     from .eval import eval_cmd
     from .files import validate
     from .fit import fit
@@ -139,6 +140,7 @@ def _register() -> None:
     cli.add_command(export_cmd)
     cli.add_command(fit)
     cli.add_command(eval_cmd)
+    cli.add_command(compare_cmd)
     cli.add_command(validate)
     cli.add_command(inspect_file)
     cli.add_command(search_cmd)

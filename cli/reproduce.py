@@ -24,7 +24,8 @@ from .scheduler import dask_executor, scheduler_options
     type=click.Path(path_type=Path),
     default=Path("results"),
     show_default=True,
-    help="Folder for table.md/.json/.csv, table.png, sweep.*, levels.*, demos.h5, laws/.",
+    help="Folder for table.md/.json/.csv, the plots (table, levels, survival, ranks, sweep), "
+    "levels.csv, sweep.csv, demos.h5, laws/.",
 )
 @click.option(
     "--jobs",
@@ -39,9 +40,28 @@ from .scheduler import dask_executor, scheduler_options
     "--episodes",
     type=click.IntRange(min=1),
     default=None,
-    help="Episodes per row at the comparison, mismatch and next harder levels "
-    "[default: 20; --quick 3]; the λ sweep and the other levels use 3 per point "
-    "(levels.csv says how many).",
+    help="The fewest episodes of every linear row and the oracle at each level where the "
+    "rows differ (not saturated) [default: 40; --quick 3].",
+)
+@click.option(
+    "--block",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes per block: every row of a level plays each block; a level whose first "
+    "block every row kept at the cap is saturated and gets no more [default: 5; --quick 1].",
+)
+@click.option(
+    "--max-episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="The most episodes of a level [default: 60; --quick 3].",
+)
+@click.option(
+    "--budget",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes per row over all levels; beyond --episodes per level, blocks go round "
+    "robin to the levels where rows differ while it lasts [default: 150; --quick 12].",
 )
 @click.option(
     "--cap",
@@ -65,6 +85,9 @@ def reproduce_cmd(
     scheduler: str | None,
     scheduler_timeout: float,
     episodes: int | None,
+    block: int | None,
+    max_episodes: int | None,
+    budget: int | None,
     cap: int | None,
     seconds: float | None,
     no_kernel: bool,
@@ -76,11 +99,13 @@ def reproduce_cmd(
 
     Records hit, move and orient with the teacher, fits the six priority orders and the
     single model (linear; the linear+rbf kernel law as extra rows; lambda of every row by
-    one held-out rule), and evaluates every row and the oracle on the same seeded
-    episodes: at the comparison level (the hardest level at which the oracle keeps 90 %
-    of the cap) beside the paper's simulation column, and at the mismatch level beside
-    its real-robot column; then over a lambda grid and over every level.  table.md states
-    which of the paper's findings hold in our numbers.
+    one held-out rule), and plays every row and the oracle at every level of the ladder
+    and at mismatch (the real-robot column) on the same seeded episodes, in blocks: a
+    level where every row kept the cap in its first block is saturated and gets no more,
+    the others get at least --episodes each.  table.md decides each of the paper's
+    findings per level and pooled over the ladder by paired, Holm-corrected tests (the
+    rule is written before the numbers), with the mean ranks, and beside the paper's
+    columns; plots: levels.png, survival.png, ranks.png, table.png, sweep.png.
 
     The fit options are those of `prioctl fit` (--single excepted: the study fits both);
     the kernel rows take them with --model kernel, at most 1000 support samples and the
@@ -98,7 +123,14 @@ def reproduce_cmd(
     if quick and ctx.get_parameter_source("folds") is click.core.ParameterSource.DEFAULT:
         settings = settings.replace(folds=3)  # a 3 s recording has few variants
     changes["settings"] = settings
-    for key, val in (("episodes", episodes), ("cap", cap), ("seconds", seconds)):
+    for key, val in (
+        ("episodes", episodes),
+        ("block", block),
+        ("max_episodes", max_episodes),
+        ("budget", budget),
+        ("cap", cap),
+        ("seconds", seconds),
+    ):
         if val is not None:
             changes[key] = val
     cfg = StudyConfig.smoke(**changes) if quick else StudyConfig(**changes)  # type: ignore[arg-type]

@@ -34,6 +34,7 @@ _LAZY = {
     "load_law": ("prioctl.io.laws", "load_law"),
     "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
     "evaluate": ("prioctl.evaluation", "evaluate"),
+    "compare": ("prioctl.comparing", "compare"),
     "DaskExecutor": ("prioctl.distributed", "DaskExecutor"),  # Dask itself: when used
     "search": ("prioctl.ordering", "search"),
     "SearchResult": ("prioctl.ordering", "SearchResult"),
@@ -78,6 +79,7 @@ __all__ = [
     "ShapeMismatchError",
     "UnknownNameError",
     "__version__",
+    "compare",
     "evaluate",
     "export_demos",
     "fit_law",

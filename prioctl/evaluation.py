@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from prioctl.laws.law import PrioritizedLaw
     from prioctl.preset import DisturbanceLevel, Preset
     from prioctl.sim.bouncing import EpisodeResult
+    from prioctl.stats import EpisodeSet, HitsSummary
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -531,14 +532,16 @@ class Evaluation:
     episodes: list[EpisodeResult]
     level: str = "calm"
     tasks: dict[str, slice] = field(default_factory=dict)  # primitive → its stacked rows
+    first_episode: int = 0  # the episodes played are first_episode, first_episode + 1, …
+    preset_sha256: str = ""  # digest of the preset's texts (preset_digest)
 
     @property
     def mean(self) -> float:
-        return float(np.mean(self.hits))
+        return self.summary().mean
 
     @property
     def std(self) -> float:
-        return float(np.std(self.hits))
+        return self.summary().std
 
     def task_error(self) -> dict[str, float]:
         """Closed-loop task-space error per task, pooled over the episodes:
@@ -554,11 +557,30 @@ class Evaluation:
         return out
 
     def interval(self, confidence: float = 0.95) -> tuple[float, float]:
-        """Confidence interval of the mean hits: the percentile bootstrap over episodes
-        (10 000 resamples from a fixed seed, so the same hits give the same interval).
-        Episodes are often bimodal (the cap or an early miss), which a normal interval
-        would misstate; the bootstrap stays inside [min, max] of the hits."""
-        return bootstrap_interval(self.hits, confidence)
+        """Confidence interval of the mean hits: the BCa bootstrap over episodes
+        (:func:`prioctl.stats.mean_interval`, seeded, so the same hits give the same
+        interval).  Episodes are often bimodal (the cap or an early miss), which a normal
+        interval would misstate; the bootstrap stays inside [min, max] of the hits."""
+        from prioctl.stats import mean_interval
+
+        return mean_interval(self.hits, confidence)
+
+    def summary(self) -> HitsSummary:
+        """Mean, interval and the censoring-aware scores (:func:`prioctl.stats.summarize`):
+        the per-hit miss rate, the expected hits before a miss."""
+        from prioctl.stats import summarize
+
+        return summarize(self.hits, self.cap)
+
+    def episode_set(self) -> EpisodeSet:
+        """What a paired comparison checks: seed, level, cap, preset, episodes."""
+        from prioctl.stats import EpisodeSet
+
+        start = self.first_episode
+        return EpisodeSet(
+            self.seed, self.level, self.cap, self.preset_sha256,
+            tuple(range(start, start + len(self.hits))),
+        )  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of ``prioctl eval --json``."""
@@ -566,6 +588,7 @@ class Evaluation:
         for r in self.end_reasons:
             reasons[r] = reasons.get(r, 0) + 1
         lo, hi = self.interval()
+        s = self.summary().to_dict()
         return {
             "controller": self.controller,
             "level": self.level,
@@ -573,12 +596,18 @@ class Evaluation:
             "mean": self.mean,
             "std": self.std,
             "ci95": [lo, hi],
+            "miss_rate": s["miss_rate"],
+            "miss_rate_ci95": s["miss_rate_ci95"],
+            "expected_hits": s["expected_hits"],
+            "at_cap": s["at_cap"],
             "task_error": self.task_error(),
             "end_reasons": list(self.end_reasons),
             "end_reason_counts": reasons,
             "mean_apex_error": [None if np.isnan(x) else x for x in self.mean_apex_error],
             "seed": self.seed,
             "cap": self.cap,
+            "first_episode": self.first_episode,
+            "preset_sha256": self.preset_sha256,
             "environment": environment(),
         }
 
@@ -591,23 +620,6 @@ def _task_slices(preset: Preset) -> dict[str, slice]:
         out[name] = slice(start, start + dim)
         start += dim
     return out
-
-
-def bootstrap_interval(
-    values: Sequence[float], confidence: float = 0.95, resamples: int = 10_000
-) -> tuple[float, float]:
-    """Percentile-bootstrap interval of the mean of ``values`` (deterministic: a fixed
-    seed)."""
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
-        return float("nan"), float("nan")
-    if np.all(x == x[0]):
-        return float(x[0]), float(x[0])
-    rng = np.random.default_rng(0)
-    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
-    a = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(means, [a, 1.0 - a])
-    return float(lo), float(hi)
 
 
 def _preset_of(
@@ -705,6 +717,7 @@ def evaluate(
     keep_trajectories: bool = False,
     progress: bool | None = None,
     level: str | None = None,
+    first_episode: int = 0,
 ) -> Evaluation:
     """Score a law, or the analytic teacher (``oracle=True``), on ball bouncing.
 
@@ -731,6 +744,8 @@ def evaluate(
         level: the level of difficulty, a name the preset declares under
             ``[eval.levels]`` (default: the preset's default, ``calm``).  Episode k of a
             level is the same for every controller.
+        first_episode: play episodes ``first_episode`` … ``first_episode + episodes − 1``
+            (blocks of one long run: episode k is the same whichever block plays it).
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
         raise InvalidParameterError("episodes", "evaluate", "an integer > 0", episodes)
@@ -740,6 +755,8 @@ def evaluate(
         raise InvalidParameterError("cap", "evaluate", "an integer > 0", cap)
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise InvalidParameterError("seed", "evaluate", "an integer ≥ 0", seed)
+    if isinstance(first_episode, bool) or not isinstance(first_episode, int) or first_episode < 0:
+        raise InvalidParameterError("first_episode", "evaluate", "an integer ≥ 0", first_episode)
     if (law is None) == (not oracle):
         raise InvalidParameterError("law", "evaluate", "a law, or oracle=True (not both)", law)
     from prioctl.io.laws import load_law, read_law_bytes
@@ -762,7 +779,7 @@ def evaluate(
     pre, lvl, cap_v, tasks = episode_tasks(
         name,
         law_obj,
-        range(episodes),
+        range(first_episode, first_episode + episodes),
         preset=preset,
         seed=int(seed),
         cap=cap,
@@ -796,7 +813,19 @@ def evaluate(
         episodes=results,
         level=lvl.name,
         tasks=_task_slices(pre),
+        first_episode=first_episode,
+        preset_sha256=preset_digest(pre),
     )
+
+
+def preset_digest(preset: Preset) -> str:
+    """SHA-256 of a preset's texts (its TOML, robot and scene MJCF): two evaluations with
+    the same digest played the same task."""
+    h = hashlib.sha256()
+    for text in (preset.text, preset.mjcf_text, preset.scene_text):
+        h.update(text.encode())
+        h.update(b"\0")
+    return h.hexdigest()
 
 
 def law_file_bytes(law: PrioritizedLaw) -> bytes:

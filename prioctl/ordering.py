@@ -38,8 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from prioctl.environment import environment
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
 
@@ -48,6 +46,7 @@ if TYPE_CHECKING:
     from prioctl.io.demos import Demos
     from prioctl.laws.law import PrioritizedLaw
     from prioctl.laws.settings import FitSettings
+    from prioctl.stats import HitsSummary
 
 STRATEGIES: tuple[str, ...] = ("exhaustive", "greedy", "screened")
 EXHAUSTIVE_LIMIT = 8
@@ -94,19 +93,23 @@ class OrderScore:
     def evaluated(self) -> bool:
         return self.hits is not None
 
+    def summary(self) -> HitsSummary:
+        """Mean, std and interval of the hits (:func:`prioctl.stats.summarize`)."""
+        from prioctl.stats import summarize
+
+        return summarize(self.hits or [])
+
     @property
     def mean(self) -> float:
-        return float(np.mean(self.hits)) if self.hits else float("nan")
+        return self.summary().mean
 
     @property
     def std(self) -> float:
-        return float(np.std(self.hits)) if self.hits else float("nan")
+        return self.summary().std
 
     @property
     def ci95(self) -> tuple[float, float]:
-        from prioctl.evaluation import bootstrap_interval
-
-        return bootstrap_interval(self.hits or [])
+        return self.summary().ci95
 
     def to_dict(self) -> dict[str, Any]:
         lo, hi = self.ci95

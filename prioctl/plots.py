@@ -6,6 +6,7 @@ temporary name without the ``.png`` suffix works).
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -47,54 +48,47 @@ def _err(c: dict[str, Any] | Any) -> tuple[float, float, float]:
 
 
 def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
-    """Bars of Table I: ours (95 % interval) beside the paper's (± std), for the
-    comparison level against the paper's simulation and for the mismatch level against
-    its real robot; ours on the left axis, the paper's on the right (other ranges)."""
+    """Bars of Table I: ours (95 % interval) beside the paper's (± std): ours pooled over
+    the ladder against the paper's simulation, ours at the mismatch level against its real
+    robot; ours on the left axis, the paper's on the right (other ranges)."""
     plt = _plt()
     primary = rep.get("primary_model", "linear")
     rows = [r for r in rep["rows"] if r["model"] == primary]
-    kern = {r["row"]: r for r in rep["rows"] if r["model"] not in (primary, "oracle")}
     labels = [r["label"] for r in rows]
     x = np.arange(len(rows))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), constrained_layout=True)
+    pooled = rep["pooled"]["rows"]
+    mism = rep["mismatch_level"]
     cols = (
         (
-            "comparison",
+            [pooled[r["row"]] for r in rows],
+            pooled.get("oracle"),
             "paper_simulation",
-            f"ours @ {rep['comparison_level']}",
+            f"ours, pooled over {', '.join(rep['pooled']['levels'])}",
             "paper: simulation",
         ),
-        ("mismatch", "paper_real_robot", f"ours @ {rep['mismatch_level']}", "paper: real robot"),
+        (
+            [r["levels"][mism] for r in rows],
+            next(r for r in rep["rows"] if r["model"] == "oracle")["levels"][mism],
+            "paper_real_robot",
+            f"ours @ {mism}",
+            "paper: real robot",
+        ),
     )
-    w = 0.27
-    for ax, (ours, paper, lab_o, lab_p) in zip(axes, cols, strict=True):
-        m = np.array([_err(r[ours]) for r in rows])
+    w = 0.38
+    for ax, (ours, orc, paper, lab_o, lab_p) in zip(axes, cols, strict=True):
+        m = np.array([_err(c) for c in ours])
         ax.bar(
-            x - w,
-            m[:, 0],
-            w,
-            yerr=m[:, 1:].T,
-            capsize=3,
-            color="#1f77b4",
+            x - w / 2, m[:, 0], w, yerr=m[:, 1:].T, capsize=3, color="#1f77b4",
             label=f"{lab_o} ({primary})",
-        )
-        if kern:
-            k = np.array([_err(kern[r["row"]][ours]) for r in rows])
-            ax.bar(
-                x,
-                k[:, 0],
-                w,
-                yerr=k[:, 1:].T,
-                capsize=3,
-                color="#9ecae1",
-                label=lab_o + " (kernel)",
-            )
-        ax.axhline(rep["rows"][-1][ours]["mean"], color="k", ls="--", lw=1, label="oracle")
+        )  # fmt: skip
+        if orc is not None:
+            ax.axhline(orc["mean"], color="k", ls="--", lw=1, label="oracle")
         ax.set_ylabel("hits (ours; bars: 95 % interval)")
         ax.set_xticks(x, labels, rotation=30, ha="right")
         ax2 = ax.twinx()
         pm = np.array([r[paper] for r in rows])
-        ax2.bar(x + w, pm[:, 0], w, yerr=pm[:, 1], capsize=3, color="#ff7f0e", label=lab_p)
+        ax2.bar(x + w / 2, pm[:, 0], w, yerr=pm[:, 1], capsize=3, color="#ff7f0e", label=lab_p)
         ax2.set_ylabel("hits (paper; bars: ± std)")
         ax2.set_ylim(0, max(1.0, float((pm[:, 0] + pm[:, 1]).max()) * 1.15))
         ax.set_ylim(0, rep["config"]["cap"] * 1.1)
@@ -105,6 +99,77 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
         )
     smoke = " — SMOKE RUN, not a result" if rep["smoke_run"] else ""
     fig.suptitle(f"Table I: prioritized laws against the single model{smoke}")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)
+
+
+def plot_survival(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Kaplan–Meier curves P(at least t hits) of the oracle and the main rows at the level
+    where they differ most (the report's ``separating_level``); censored at the cap."""
+    from prioctl.stats import survival
+
+    plt = _plt()
+    level = rep["separating_level"]
+    cap = rep["config"]["cap"]
+    primary = rep.get("primary_model", "linear")
+    fig, ax = plt.subplots(figsize=(7.5, 4.8), constrained_layout=True)
+    for r in rep["rows"]:
+        if r["model"] not in (primary, "oracle") or level not in r["levels"]:
+            continue
+        hits = r["levels"][level]["hits"]
+        t, sf = survival(hits, cap)
+        style: dict[str, Any] = {"color": "k", "ls": "--"} if r["model"] == "oracle" else {}
+        ax.step(t, sf, where="post", label=f"{r['label']} ({len(hits)} ep.)", **style)
+    ax.set_xlabel("hits t")
+    ax.set_ylabel("P(at least t hits), Kaplan–Meier")
+    ax.set_xlim(0, cap)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"Survival of the episodes at {level} (censored at the cap {cap})")
+    ax.legend(fontsize=7, loc="lower left")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)
+
+
+def plot_ranks(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """The critical-difference diagram (Demšar 2006): the rows' mean ranks over the
+    ladder's (level, episode) blocks on one axis, rows that Nemenyi's critical difference
+    does not separate joined by a bar."""
+    plt = _plt()
+    pooled = rep["pooled"]
+    ranks = sorted(pooled["friedman"]["mean_ranks"].items(), key=lambda kv: kv[1])
+    cd = pooled["critical_difference"]
+    k = len(ranks)
+    fig, ax = plt.subplots(figsize=(9, 1.6 + 0.32 * k), constrained_layout=True)
+    ax.set_xlim(0.8, k + 0.2)
+    ax.set_ylim(-(k + 1.5), 2.2)
+    ax.axhline(0, color="k", lw=1)
+    for i in range(1, k + 1):
+        ax.plot([i, i], [0, 0.15], color="k", lw=1)
+        ax.text(i, 0.3, str(i), ha="center", va="bottom", fontsize=8)
+    for j, (name, rk) in enumerate(ranks):
+        y = -(j + 1) * 0.9
+        ax.plot([rk, rk], [0, y], color="0.4", lw=0.8)
+        ax.plot(rk, 0, "o", color="C0", ms=4)
+        ax.text(rk + 0.05, y, f"{name}  {rk:.2f}", va="center", fontsize=8)
+    if math.isfinite(cd):
+        ax.plot([1, 1 + cd], [1.5, 1.5], color="C3", lw=2)
+        ax.text(1 + cd / 2, 1.6, f"CD {cd:.2f}", ha="center", va="bottom", fontsize=8)
+        # bars over the groups that the critical difference does not separate
+        level = -0.25
+        last = -1
+        for i in range(k):
+            j = max(j for j in range(i, k) if ranks[j][1] - ranks[i][1] < cd)
+            if j > i and j > last:
+                ax.plot([ranks[i][1], ranks[j][1]], [level, level], color="C3", lw=3)
+                level -= 0.18
+                last = j
+    ax.set_axis_off()
+    smoke = " (SMOKE RUN)" if rep["smoke_run"] else ""
+    ax.set_title(
+        f"Mean ranks over {pooled['blocks']} (level, episode) blocks, 1 = most hits; "
+        f"Friedman p {pooled['friedman']['p_value']:.2g}{smoke}",
+        fontsize=9,
+    )
     fig.savefig(path, format="png", dpi=100)
     plt.close(fig)
 

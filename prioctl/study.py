@@ -2,19 +2,24 @@
 
 Records the three primitives of the bouncing preset, fits the six priority orders and the
 single model (linear, the paper's rows; the ``linear+rbf`` kernel law as extra rows), and
-evaluates every row and the analytic teacher (the oracle) on the same seeded episodes:
+plays every row and the analytic teacher (the oracle) at **every level** of the preset's
+ladder and at ``mismatch`` (the real-robot column), on the same seeded episodes: episode k
+of a level is the same throw, ball and camera noise for every row (common random numbers).
 
-- at the **comparison level**, chosen by a rule that does not look at the learned laws: the
-  hardest level of the preset's ladder at which the oracle keeps at least 90 % of the cap
-  over the study's episodes (:func:`comparison_level`); beside the paper's simulation
-  column;
-- at the **model-mismatch level** (``mismatch``), beside the paper's real-robot column;
-- over a λ grid at the comparison level (fewer episodes per point), and over every level.
+Episodes come in blocks (:func:`allocate`).  The first block of every level is played by
+every row; a level where every row and the oracle kept the cap in every episode of it is
+**saturated** (nothing there can tell rows apart) and gets no more.  The episodes it saves
+go, block by block, to the levels where rows differ: each gets at least
+``StudyConfig.episodes`` and, while the budget lasts, up to ``max_episodes``.
 
-Every row's λ is chosen by one rule, the fit's (``FitSettings.rule``, held-out k-fold over
-the recorded variants); the orders share fitted levels (Algorithm 1 is bottom-up, see
-:mod:`prioctl.ordering`).  The paper's findings are then checked against our numbers
-(:func:`findings`); nothing is tuned to match the paper.
+The paper's findings are decided at each level and pooled over the ladder by **paired**
+tests (:mod:`prioctl.stats`: per-episode differences, sign-flip permutation tests, Holm's
+correction within each finding) at 5 % (:func:`findings`), with the rule written into
+``table.md`` before the numbers; an undecided finding says the smallest difference the run
+could have detected.  Every row's λ is chosen by one rule, the fit's
+(``FitSettings.rule``, held-out k-fold over the recorded variants); the orders share fitted
+levels (Algorithm 1 is bottom-up, see :mod:`prioctl.ordering`).  Nothing is tuned to match
+the paper.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from prioctl.errors import InvalidParameterError, PrioctlError
 if TYPE_CHECKING:
     from prioctl.evaluation import Executor
     from prioctl.laws.law import PrioritizedLaw
+    from prioctl.stats import HitsSummary, Paired
 
 PRIMITIVES = ("hit", "move", "orient")
 PAPER_ROWS: tuple[str, ...] = (
@@ -70,14 +76,25 @@ PAPER_REAL: dict[str, tuple[float, float]] = {
 PAPER_BEAT_SINGLE = 4
 """Sect. IV: "all but two prioritized control laws work significantly better" than the
 single model (the finding holds when at least this many of ours beat it)."""
-ORACLE_SHARE = 0.9
-"""The comparison level: the hardest rung where the oracle keeps this share of the cap."""
 MISMATCH = "mismatch"
 OUTPUT_NAMES: tuple[str, ...] = (
     "table.md", "table.json", "table.csv", "table.png", "sweep.png", "sweep.csv",
-    "levels.png", "levels.csv", "demos.h5", "laws",
+    "levels.png", "levels.csv", "survival.png", "ranks.png", "demos.h5", "laws",
 )  # fmt: skip
 """What a study writes into its folder."""
+DECISION_RULE = (
+    "Every row plays the same episodes at each level (episode k is the same throw, ball and "
+    "camera noise for every row). Two rows are compared by the per-episode differences of "
+    "their hits: the mean difference with its 95 % paired bootstrap interval (BCa) and the "
+    "two-sided sign-flip permutation test. Each finding is one family of such comparisons, "
+    "Holm-corrected; a comparison counts as separated when its corrected p is below 5 %. A "
+    "finding holds when the comparisons it needs are separated in its direction, does not "
+    "hold when one is separated against it, and is undecided otherwise (with the smallest "
+    "difference the run could have detected: 80 % power at 5 %). A level where every row and "
+    "the oracle kept the cap in every episode of its first block is saturated and decides "
+    "nothing. Pooled: the ladder's levels together, each (level, episode) one pair."
+)
+"""The rule, as ``table.md`` states it before the numbers."""
 
 
 class StudyError(PrioctlError):
@@ -86,16 +103,21 @@ class StudyError(PrioctlError):
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """What ``reproduce`` runs; :meth:`quick` is the smoke run.
+    """What ``reproduce`` runs; :meth:`smoke` is the smoke run.
 
     Attributes:
         seconds: recording per primitive [s] (the paper's 30 s).
-        episodes: episodes per row at the comparison and mismatch levels (and the oracle's
-            per level, which the comparison rule reads).
+        episodes: the fewest episodes every linear row and the oracle play at each level
+            where rows differ (not saturated).
+        block: episodes per block: every row of a level plays each block.
+        max_episodes: the most episodes of a level.
+        budget: episodes per row over every level together; the blocks beyond the first
+            of each level and ``episodes`` of each level where rows differ are handed out
+            while it lasts, round robin, up to ``max_episodes``.
+        kernel_episodes: the kernel rows (extra rows) play at most this many per level.
         cap: hits per episode at most.
         sweep_lams: λ points of the sweep (linear rows).
-        sweep_episodes, level_episodes: episodes per point of the sweep and of the levels
-            plot.
+        sweep_episodes: episodes per point of the sweep.
         kernel: also fit and evaluate the ``linear+rbf`` kernel rows.
         kernel_lam_grid: the kernel rows' λ candidates (the rule chooses among them).
         kernel_max_support: the kernel levels' training subsample.
@@ -111,11 +133,14 @@ class StudyConfig:
     """
 
     seconds: float = 30.0
-    episodes: int = 20
+    episodes: int = 40
+    block: int = 5
+    max_episodes: int = 60
+    budget: int = 150
+    kernel_episodes: int = 20
     cap: int = 30
     sweep_lams: tuple[float, ...] = (1e-2, 1.0, 1e2, 1e4)
     sweep_episodes: int = 3
-    level_episodes: int = 3
     kernel: bool = True
     kernel_lam_grid: tuple[float, ...] = (1e-2, 1.0, 1e2)
     kernel_max_support: int = 1000
@@ -130,21 +155,35 @@ class StudyConfig:
         base = cls(
             seconds=3.0,
             episodes=3,
+            block=1,
+            max_episodes=3,
+            budget=12,
+            kernel_episodes=1,
             cap=5,
             sweep_lams=(1e-2, 1e2),
             sweep_episodes=1,
-            level_episodes=1,
             kernel_lam_grid=(1.0,),
             kernel_max_support=300,
             quick=True,
         )
-        return replace(base, **changes)
+        cfg = replace(base, **changes)
+        if "episodes" in changes and "max_episodes" not in changes:
+            cfg = replace(cfg, max_episodes=max(cfg.episodes, cfg.max_episodes))
+        return cfg
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "cap", "sweep_episodes", "level_episodes", "jobs"):
+        for name in (
+            "episodes", "block", "max_episodes", "budget", "kernel_episodes", "cap",
+            "sweep_episodes", "jobs",
+        ):  # fmt: skip
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InvalidParameterError(name, "reproduce", "an integer ≥ 1", v)
+        if self.max_episodes < self.episodes:
+            raise InvalidParameterError(
+                "max_episodes", "reproduce", f"at least episodes ({self.episodes})",
+                self.max_episodes,
+            )  # fmt: skip
         if not (isinstance(self.seconds, int | float) and self.seconds > 0):
             raise InvalidParameterError("seconds", "reproduce", "a number > 0", self.seconds)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -170,13 +209,6 @@ class StudyConfig:
         return out
 
 
-def comparison_level(oracle_means: dict[str, float], ladder: Sequence[str], cap: int) -> str:
-    """The hardest level of ``ladder`` (easiest first) at which the oracle's mean hits
-    are at least :data:`ORACLE_SHARE` of the cap; the easiest when none is."""
-    keep = [lv for lv in ladder if oracle_means[lv] >= ORACLE_SHARE * cap]
-    return keep[-1] if keep else ladder[0]
-
-
 def row_label(name: str) -> str:
     """``hit-move-orient`` → ``hit⪰move⪰orient``; ``single`` and ``oracle`` stay."""
     return name.replace("-", "⪰")
@@ -184,89 +216,123 @@ def row_label(name: str) -> str:
 
 @dataclass
 class Cell:
-    """One row at one level."""
+    """One row at one level: the hits of its episodes (the level's first ones, in order)."""
 
     level: str
     hits: list[int]
+    task_error: float = float("nan")
+    cap: int | None = None
+
+    def summary(self) -> HitsSummary:
+        from prioctl.stats import summarize
+
+        return summarize(self.hits, self.cap)
 
     @property
     def mean(self) -> float:
-        return float(np.mean(self.hits))
+        return self.summary().mean
 
     @property
     def std(self) -> float:
-        return float(np.std(self.hits))
+        return self.summary().std
 
     @property
     def ci95(self) -> tuple[float, float]:
-        from prioctl.evaluation import bootstrap_interval
-
-        return bootstrap_interval(self.hits)
-
-    task_error: float = float("nan")
+        return self.summary().ci95
 
     def to_dict(self) -> dict[str, Any]:
-        lo, hi = self.ci95
         return {
             "level": self.level,
             "hits": list(self.hits),
-            "mean": self.mean,
-            "std": self.std,
-            "ci95": [lo, hi],
-            "episodes": len(self.hits),
+            **self.summary().to_dict(),
             "task_error": None if not math.isfinite(self.task_error) else self.task_error,
         }
 
 
-def _overlap(a: Cell, b: Cell) -> bool:
-    (a0, a1), (b0, b1) = a.ci95, b.ci95
-    return not (a1 < b0 or b1 < a0)
+# -- the findings, decided by paired tests ---------------------------------------------------
+def _detect_text(family: Sequence[Paired]) -> str:
+    """The smallest difference the run could have detected, for an undecided finding."""
+    dets = [c.detectable for c in family if c.detectable is not None]
+    if not dets:
+        return (
+            " The rows' hits do not differ in any episode here: no difference could be detected."
+            if all(c.differing == 0 for c in family)
+            else ""
+        )
+    return f" The smallest difference these episodes could detect: about {max(dets):.1f} hits."
+
+
+def _sep(c: Paired) -> bool:
+    from prioctl.stats import ALPHA
+
+    return c.p_holm < ALPHA
 
 
 def findings(
-    rows: dict[str, dict[str, Cell]], level: str, held_out: dict[str, float] | None = None
+    hits: dict[str, Sequence[int]], held_out: dict[str, float] | None = None
 ) -> list[dict[str, Any]]:
-    """The paper's findings (Sect. IV, Table I), each decided from our numbers at
-    ``level`` for the rows ``single`` and the six orders of ``rows``.
+    """The paper's findings (Sect. IV, Table I), each decided by paired, Holm-corrected
+    tests on ``hits`` (row → per-episode hits, the same episodes for every row) of the
+    rows ``single`` and the six orders.
 
-    ``holds`` is True or False, or None where our intervals cannot decide (the best order
-    tied with another whose answer differs).  Equal means are broken by the lower held-out
-    error (``held_out``), never by the paper's order of rows.
+    ``holds`` is True, False, or None where the tests cannot decide (:data:`DECISION_RULE`).
+    The best order is the one with the most mean hits; equal means are broken by the lower
+    held-out error (``held_out``), never by the paper's order of rows.
     """
+    from prioctl.stats import correct, paired
+
     orders = [r for r in PAPER_ROWS if r != "single"]
-    cell = {r: rows[r][level] for r in PAPER_ROWS}
+    h = {r: list(hits[r]) for r in PAPER_ROWS}
+    mean = {r: float(np.mean(h[r])) for r in PAPER_ROWS}
     ho = {k: (v if math.isfinite(v) else math.inf) for k, v in (held_out or {}).items()}
-    best = min(orders, key=lambda r: (-cell[r].mean, ho.get(r, math.inf), r))
-    ties = [r for r in orders if r != best and _overlap(cell[r], cell[best])]
-    tied_set = [best, *ties]
-    out: list[dict[str, Any]] = []
+    best = min(orders, key=lambda r: (-mean[r], ho.get(r, math.inf), r))
     paper_best = max(orders, key=lambda r: PAPER_SIM[r][0])
-    same = best == paper_best
-    decided = not ties
-    tie_text = (
-        f" Its 95 % interval overlaps those of {', '.join(map(row_label, ties))}, so our "
-        f"numbers do not single out a best order"
-        + (
-            f" (the paper's best, {row_label(paper_best)}, is among the tied)."
-            if paper_best in ties
-            else "."
+    out: list[dict[str, Any]] = []
+
+    def fam(pairs: Sequence[tuple[str, str]]) -> list[Paired]:
+        return correct([paired(h[a], h[b], (row_label(a), row_label(b))) for a, b in pairs])
+
+    # 1. the best order: the best against every other order
+    vs_best = dict(
+        zip(
+            [r for r in orders if r != best],
+            fam([(best, r) for r in orders if r != best]),
+            strict=True,
         )
-        if ties
-        else " Its 95 % interval overlaps no other order's."
     )
+    tied = [r for r, c in vs_best.items() if not _sep(c)]
+    if not tied:
+        holds: bool | None = best == paper_best
+    elif best != paper_best and paper_best not in tied:
+        holds = False  # the paper's best is separated below ours
+    else:
+        holds = None
+    text = (
+        f"Our best order is {row_label(best)} ({mean[best]:.2f} hits); the paper's is "
+        f"{row_label(paper_best)}."
+    )
+    if tied:
+        text += (
+            f" The paired tests do not separate it from {', '.join(map(row_label, tied))}"
+            + (" (the paper's best among them)." if paper_best in tied else ".")
+            + _detect_text([vs_best[r] for r in tied])
+        )
+    else:
+        text += " It is separated from every other order."
     out.append(
         {
             "id": "best_order",
             "claim": "best order",
             "paper": row_label(paper_best),
             "ours": row_label(best),
-            "tied": [row_label(r) for r in ties],
-            "holds": same if decided or (not same and paper_best not in ties) else None,
-            "text": f"Our best order is {row_label(best)} ({cell[best].mean:.1f} hits); the "
-            f"paper's is {row_label(paper_best)}." + tie_text,
+            "tied": [row_label(r) for r in tied],
+            "holds": holds,
+            "comparisons": [c.to_dict() for c in vs_best.values()],
+            "text": text,
         }
     )
-    tops = {r.split("-")[0] for r in tied_set}
+    # 2. hit on top of the best order: of the orders the tests cannot tell from the best
+    tops = {r.split("-")[0] for r in [best, *tied]}
     top = best.split("-")[0]
     out.append(
         {
@@ -274,47 +340,51 @@ def findings(
             "claim": "hit is on top of the best order",
             "paper": True,
             "ours": top == "hit",
-            "holds": (top == "hit") if len(tops) == 1 else None,
+            "holds": (top == "hit") if len(tops) == 1 else (False if "hit" not in tops else None),
             "text": f"{'Hit is' if top == 'hit' else f'Hit is not; {top} is'} on top of our "
             "best order"
             + (
-                f"; the orders tied with it have {', '.join(sorted(tops))} on top."
+                f"; the orders the tests cannot tell from it have {', '.join(sorted(tops))} on top."
                 if len(tops) > 1
-                else "."
+                else (", and on top of every order the tests cannot tell from it." if tied else ".")
             ),
         }
     )
+    # 3. swapping two neighbours of the best order lowers the hits
     prims = best.split("-")
     swaps = []
     for i in range(len(prims) - 1):
         nb = list(prims)
         nb[i], nb[i + 1] = nb[i + 1], nb[i]
         swaps.append("-".join(nb))
-    lower = [s for s in swaps if cell[s].mean < cell[best].mean]
-    sep = [s for s in lower if not _overlap(cell[s], cell[best])]
-    parts = ", ".join(f"{row_label(s)} {cell[s].mean:.1f}" for s in swaps)
-    # by construction no neighbour has a higher mean than the best: the claim is decided
-    # by the intervals (True: every swap lower and separated; False: a swap at least as
-    # good; None: lower but not separated)
-    verdict = True if len(sep) == len(swaps) else (False if len(lower) < len(swaps) else None)
+    sw = fam([(best, s) for s in swaps])
+    lower = [c for c in sw if c.diff > 0 and _sep(c)]
+    verdict: bool | None = (
+        True
+        if len(lower) == len(sw)
+        else (False if any(c.diff < 0 and _sep(c) for c in sw) else None)
+    )
     out.append(
         {
             "id": "swap_best",
             "claim": "swapping two neighbours of the best order always lowers the hits",
             "paper": True,
-            "ours": len(lower) == len(swaps),
+            "ours": len(lower) == len(sw),
             "holds": verdict,
-            "separated": len(sep) == len(swaps),
-            "text": f"Swapping neighbours of {row_label(best)} gives {parts} (against "
-            f"{cell[best].mean:.1f}): {len(lower)} of {len(swaps)} lower the mean, {len(sep)} "
-            "with a 95 % interval that does not overlap the best's.",
+            "separated": len(lower) == len(sw),
+            "comparisons": [c.to_dict() for c in sw],
+            "text": f"Swapping neighbours of {row_label(best)}: "
+            + "; ".join(
+                f"{row_label(s)} {-c.diff:+.2f} hits (Holm p {c.p_holm:.2g})"
+                for s, c in zip(swaps, sw, strict=True)
+            )
+            + f". {len(lower)} of {len(sw)} separated."
+            + ("" if verdict is not None else _detect_text([c for c in sw if not _sep(c)])),
         }
     )
-    # the paper's wording (Sect. IV): in every order, inverting two neighbours that are in
-    # the preferred order (the best order's relative order) lowers the hits
+    # 4. every inversion of two neighbours that are in the preferred order lowers the hits
     rank = {p: i for i, p in enumerate(prims)}
-    agree = wrong = separated = 0
-    edges = 0
+    edges: list[tuple[str, str]] = []
     for r in orders:
         ps = r.split("-")
         for i in range(len(ps) - 1):
@@ -322,33 +392,37 @@ def findings(
                 continue  # the other end of this edge
             nb = list(ps)
             nb[i], nb[i + 1] = nb[i + 1], nb[i]
-            inv = "-".join(nb)
-            edges += 1
-            if cell[inv].mean < cell[r].mean:
-                agree += 1
-                separated += not _overlap(cell[inv], cell[r])
-            elif cell[inv].mean > cell[r].mean and not _overlap(cell[inv], cell[r]):
-                wrong += 1
-    verdict = True if separated == edges else (False if wrong else None)
+            edges.append((r, "-".join(nb)))
+    inv = fam(edges)
+    agree = sum(1 for c in inv if c.diff > 0 and _sep(c))
+    wrong = sum(1 for c in inv if c.diff < 0 and _sep(c))
+    verdict = True if agree == len(inv) else (False if wrong else None)
     out.append(
         {
             "id": "inversions",
             "claim": "inverting two neighbouring primitives that are in the preferred order "
             "always lowers the hits (every order)",
             "paper": True,
-            "ours": agree == edges,
+            "ours": agree == len(inv),
             "holds": verdict,
-            "text": f"Of the {edges} pairs of orders that differ by inverting two neighbours "
-            f"that are in the order of {row_label(best)}, the inversion lowers the mean in "
-            f"{agree}, separated by the 95 % intervals in {separated}; it raises it "
-            f"significantly in {wrong}.",
+            "comparisons": [c.to_dict() for c in inv],
+            "text": f"Of the {len(inv)} pairs of orders that differ by inverting two neighbours "
+            f"that are in the order of {row_label(best)}, the inversion lowers the hits "
+            f"significantly in {agree} and raises them significantly in {wrong}."
+            + ("" if verdict is not None else _detect_text([c for c in inv if not _sep(c)])),
         }
     )
-    single = cell["single"]
-    higher = [r for r in orders if cell[r].mean > single.mean]
-    beat = [r for r in higher if not _overlap(cell[r], single)]
-    worse = [r for r in orders if cell[r].mean < single.mean and not _overlap(cell[r], single)]
+    # 5. prioritized laws beat the single model
+    vs_single = fam([(r, "single") for r in orders])
+    beat = [c for c in vs_single if c.diff > 0 and _sep(c)]
+    worse = [c for c in vs_single if c.diff < 0 and _sep(c)]
+    higher = sum(1 for r in orders if mean[r] > mean["single"])
     paper_higher = sum(1 for r in orders if PAPER_SIM[r][0] > PAPER_SIM["single"][0])
+    verdict = (
+        True
+        if len(beat) >= PAPER_BEAT_SINGLE
+        else (False if len(orders) - len(worse) < PAPER_BEAT_SINGLE else None)
+    )
     out.append(
         {
             "id": "beat_single",
@@ -356,20 +430,55 @@ def findings(
             "paper": PAPER_BEAT_SINGLE,
             "paper_higher_mean": paper_higher,
             "ours": len(beat),
-            "higher_mean": len(higher),
+            "higher_mean": higher,
             "worse": len(worse),
-            # decided by separated intervals only: True when enough orders beat the single
-            # model, False when so many are beaten by it that enough can no longer beat it
-            "holds": True
-            if len(beat) >= PAPER_BEAT_SINGLE
-            else (False if len(orders) - len(worse) < PAPER_BEAT_SINGLE else None),
-            "text": f"{len(beat)} of the six orders beat the single model ({single.mean:.1f} "
-            f'hits; "beat": their 95 % intervals do not overlap), {len(higher)} have a '
-            f'higher mean and {len(worse)} are beaten by it. The paper: "all but two" '
-            f"({PAPER_BEAT_SINGLE}) work significantly better; {paper_higher} of its six "
-            "have a higher mean.",
+            "holds": verdict,
+            "comparisons": [c.to_dict() for c in vs_single],
+            "text": f"{len(beat)} of the six orders beat the single model ({mean['single']:.2f} "
+            f"hits) by the paired tests, {len(worse)} are beaten by it, {higher} have a higher "
+            f'mean. The paper: "all but two" ({PAPER_BEAT_SINGLE}) work significantly better; '
+            f"{paper_higher} of its six have a higher mean."
+            + ("" if verdict is not None else _detect_text([c for c in vs_single if not _sep(c)])),
         }
     )
+    return out
+
+
+def ladder_verdicts(
+    per_level: dict[str, list[dict[str, Any]]], ladder: Sequence[str], saturated: Sequence[str]
+) -> dict[str, str]:
+    """Finding id → one sentence on where on the ladder it holds: "holds from harsh on; at
+    rough and easier no difference is detected", "holds at every rung that is not saturated",
+    "holds nowhere"..."""
+    ids = [f["id"] for f in next(iter(per_level.values()))] if per_level else []
+    word = {True: "holds", False: "does not hold", None: "undecided"}
+    out = {}
+    for fid in ids:
+        v = {
+            lv: next(f["holds"] for f in per_level[lv] if f["id"] == fid)
+            for lv in ladder
+            if lv in per_level
+        }
+        live = [lv for lv in ladder if lv in v and lv not in saturated]
+        sat = [lv for lv in ladder if lv in saturated]
+        tail = f" ({', '.join(sat)} saturated)" if sat else ""
+        if not live:
+            out[fid] = "every rung is saturated: nothing decides" + tail
+            continue
+        vals = [v[lv] for lv in live]
+        if all(x is True for x in vals):
+            out[fid] = "holds at every rung that is not saturated" + tail
+        elif True in vals:
+            first = next(i for i, x in enumerate(vals) if x is True)
+            if all(x is True for x in vals[first:]) and first > 0:
+                below = ", ".join(f"{lv} {word[v[lv]]}" for lv in live[:first])
+                out[fid] = f"holds from {live[first]} on; below it: {below}" + tail
+            else:
+                out[fid] = "; ".join(f"{lv}: {word[v[lv]]}" for lv in live) + tail
+        elif all(x is None for x in vals):
+            out[fid] = "undecided at every rung" + tail
+        else:
+            out[fid] = "; ".join(f"{lv}: {word[v[lv]]}" for lv in live) + tail
     return out
 
 
@@ -404,6 +513,61 @@ def _hyper(law: PrioritizedLaw) -> dict[str, Any]:
     }
 
 
+@dataclass
+class Allocation:
+    """Where the episodes went: per level, how many the main rows and the oracle played,
+    and whether the level was saturated after its first block."""
+
+    played: dict[str, int]
+    saturated: list[str]
+    order: list[tuple[str, int, int]]  # (level, first episode, episodes) in the order played
+
+
+def allocate(
+    levels: Sequence[str],
+    cfg: StudyConfig,
+    play_block: Callable[[str, int, int], bool],
+) -> Allocation:
+    """Spend the episodes of a study in blocks where they decide.
+
+    ``play_block(level, first, n)`` plays episodes first … first + n − 1 of ``level`` for
+    every row and returns whether every row and the oracle kept the cap in every episode
+    of it.  The first block of every level is played; a level whose first block saturated
+    gets no more.  Every other level then gets blocks, round robin, until each has
+    ``cfg.episodes``; then, while the budget (``cfg.budget`` episodes per row over every
+    level) lasts, more blocks round robin, up to ``cfg.max_episodes`` per level.
+    """
+    played = dict.fromkeys(levels, 0)
+    order: list[tuple[str, int, int]] = []
+    saturated: list[str] = []
+
+    def one(lv: str, n: int) -> bool:
+        full = play_block(lv, played[lv], n)
+        order.append((lv, played[lv], n))
+        played[lv] += n
+        return full
+
+    for lv in levels:
+        if one(lv, min(cfg.block, cfg.max_episodes)):
+            saturated.append(lv)
+    open_levels = [lv for lv in levels if lv not in saturated]
+    spent = sum(played.values())
+    for target in (cfg.episodes, cfg.max_episodes):
+        progress = True
+        while progress:
+            progress = False
+            for lv in open_levels:
+                if played[lv] >= target:
+                    continue
+                if target > cfg.episodes and spent >= cfg.budget:
+                    break
+                n = min(cfg.block, target - played[lv])
+                one(lv, n)
+                spent += n
+                progress = True
+    return Allocation(played, saturated, order)
+
+
 def reproduce(
     out: str | os.PathLike[str],
     config: StudyConfig | None = None,
@@ -415,12 +579,12 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run the whole study into the folder ``out`` and return the report (table.json).
 
-    Writes ``demos.h5``, ``table.md``/``.json``/``.csv``, ``table.png``,
-    ``sweep.png``/``.csv``, ``levels.png``/``.csv`` and the fitted laws (``laws/``).
-    Everything is built in a hidden temporary folder beside ``out`` and moved in at the
-    end, so a failed or interrupted run leaves ``out`` as it was.  A previous study there
-    is replaced only with ``force=True``.  ``executor`` plays every episode (e.g. a
-    :class:`~prioctl.distributed.DaskExecutor`; ``config.jobs`` is then ignored).
+    Writes ``demos.h5``, ``table.md``/``.json``/``.csv``, ``table.png``, ``levels.png``/
+    ``.csv``, ``survival.png``, ``ranks.png``, ``sweep.png``/``.csv`` and the fitted laws
+    (``laws/``).  Everything is built in a hidden temporary folder beside ``out`` and moved
+    in at the end, so a failed or interrupted run leaves ``out`` as it was.  A previous
+    study there is replaced only with ``force=True``.  ``executor`` plays every episode
+    (e.g. a :class:`~prioctl.distributed.DaskExecutor`; ``config.jobs`` is then ignored).
     """
     from prioctl.io.atomic import check_output_dir, staged_folder
     from prioctl.preset import load_preset
@@ -450,7 +614,7 @@ def reproduce(
         raise InvalidParameterError("preset", "reproduce", f"a level named {MISMATCH!r}", levels)
     with staged_folder(final) as root:
         report = _run(cfg, root, levels, ladder, progress, stamp, t0, executor)
-    stamp(f"wrote {final}/: table.md, table.json, table.csv, table.png, sweep.*, levels.*")
+    stamp(f"wrote {final}/: table.md, table.json, table.csv, *.png, levels.csv, sweep.csv")
     return report
 
 
@@ -469,19 +633,29 @@ def _run(
     from prioctl.ordering import _Fitter
     from prioctl.recorder import record
 
+    phases: dict[str, float] = {}
+    mark = [time.perf_counter()]
+
+    def phase(name: str) -> None:
+        now = time.perf_counter()
+        phases[name] = phases.get(name, 0.0) + now - mark[0]
+        mark[0] = now
+
     if cfg.quick:
         stamp("SMOKE RUN (--quick): short recording, few episodes; not a result")
     demos_path = record(
         root / "demos.h5", seconds=cfg.seconds, seed=cfg.seed, overwrite=True, progress=progress
     )
     stamp(f"recorded demos.h5 ({cfg.seconds:g} s per primitive)")
+    phase("record")
 
     ex: Any = executor or (SerialExecutor() if cfg.jobs == 1 else ProcessExecutor(cfg.jobs))
     own_pool = executor is None and isinstance(ex, ProcessExecutor)  # one pool for the study
     rows: list[Row] = []
     oracle = Row("oracle", "oracle", {"controller": "the analytic teacher"})
+    laws: dict[str, Any] = {}
 
-    def play(law: Any, level: str, episodes: int) -> Cell:
+    def play(law: Any, level: str, episodes: int, first: int = 0) -> Cell:
         res = evaluate(
             law,
             oracle=law is None,
@@ -491,33 +665,16 @@ def _run(
             level=level,
             executor=ex,
             progress=False,
+            first_episode=first,
         )
-        return Cell(level, list(res.hits), res.task_error().get("mean", float("nan")))
+        return Cell(level, list(res.hits), res.task_error().get("mean", float("nan")), cfg.cap)
 
     if own_pool:
         ex.__enter__()
     try:
-        # 1. the oracle at every level: the comparison rule reads it
-        for lv in levels:
-            oracle.cells[lv] = play(None, lv, cfg.episodes)
-        comp = comparison_level({lv: oracle.cells[lv].mean for lv in ladder}, ladder, cfg.cap)
-        stamp(
-            "oracle: "
-            + ", ".join(f"{lv} {oracle.cells[lv].mean:.1f}" for lv in levels)
-            + f" → comparison level {comp}"
-        )
-        nxt = ladder[ladder.index(comp) + 1] if ladder.index(comp) + 1 < len(ladder) else None
-        table_levels = [lv for lv in dict.fromkeys((comp, nxt, MISMATCH)) if lv is not None]
-        # 2. fit every row (orders share levels), evaluate at comp, the next rung and mismatch
+        # 1. fit every row (orders share levels)
         models = cfg.models()
-        sweep_grid = {
-            label: (
-                cfg.sweep_lams
-                if label == "linear"
-                else (st.lam_candidates if st.lam == "auto" else cfg.kernel_lam_grid)
-            )
-            for label, st in models
-        }
+        primary = models[0][0]
         demos = load_demos(demos_path)
         fitters: dict[str, _Fitter] = {}
         try:
@@ -531,50 +688,104 @@ def _run(
                     row = Row(name, model, _hyper(law), _held_mean(law))
                     (root / "laws").mkdir(exist_ok=True)
                     law.save(root / "laws" / f"{name}__{model}.h5")
-                    for lv in table_levels:
-                        row.cells[lv] = play(law, lv, cfg.episodes)
+                    laws[row.key] = law
                     rows.append(row)
-                    stamp(
-                        f"{row.key}: λ {row.hyper['lam']:g}, held-out {row.held_out:.3f}; "
-                        + ", ".join(f"{lv} {c.mean:.1f}" for lv, c in row.cells.items())
-                    )
+                    stamp(f"fitted {row.key}: λ {row.hyper['lam']:g}, held-out {row.held_out:.3f}")
                 stamp(
                     f"{model}: {fitter.cache.fits['final']} level fits, "
                     f"{fitter.cache.fits['cv']} held-out level fits"
                 )
-            # 3. the λ sweep at the comparison level (every row; the fits reuse the folds
-            # the selection already fitted where λ is on its grid)
+            phase("fit")
+            # 2. every row at every level, in blocks where they decide
+            main_rows = [oracle, *(r for r in rows if r.model == primary)]
+            extra_rows = [r for r in rows if r.model != primary]
+
+            def play_block(lv: str, first: int, n: int) -> bool:
+                full = True
+                players = [*main_rows, *(r for r in extra_rows if first < cfg.kernel_episodes)]
+                for r in players:
+                    k = n if r in main_rows else min(n, cfg.kernel_episodes - first)
+                    c = play(None if r is oracle else laws[r.key], lv, k, first)
+                    cell = r.cells.setdefault(lv, Cell(lv, [], math.nan, cfg.cap))
+                    w = len(cell.hits)
+                    cell.hits += c.hits
+                    if math.isfinite(c.task_error):  # episode-weighted mean of the blocks
+                        prev = cell.task_error if math.isfinite(cell.task_error) else 0.0
+                        cell.task_error = (prev * w + c.task_error * len(c.hits)) / len(cell.hits)
+                    full = full and all(h >= cfg.cap for h in c.hits)
+                stamp(
+                    f"{lv} episodes {first}–{first + n - 1}: "
+                    + ", ".join(f"{row_label(r.key)} {r.cells[lv].mean:.1f}" for r in main_rows)
+                )
+                return full
+
+            alloc = allocate(levels, cfg, play_block)
+            stamp(
+                "episodes per level: "
+                + ", ".join(
+                    f"{lv} {alloc.played[lv]}" + (" (saturated)" if lv in alloc.saturated else "")
+                    for lv in levels
+                )
+            )
+            phase("episodes")
+            # 3. the λ sweep at the level the rows differ most (every row; the fits reuse
+            # the folds the selection already fitted where λ is on its grid)
+            lin = {r.name: r.cells for r in rows if r.model == primary}
+            sweep_level = _most_separating(
+                lin, [lv for lv in levels if lv not in alloc.saturated] or levels
+            )
+            sweep_grid = {
+                label: (
+                    cfg.sweep_lams
+                    if label == "linear"
+                    else (st.lam_candidates if st.lam == "auto" else cfg.kernel_lam_grid)
+                )
+                for label, st in models
+            }
             for row in rows:
                 fitter = fitters[row.model]
-                grid = sweep_grid[row.model]
                 single = row.name == "single"
                 order = PRIMITIVES if single else tuple(row.name.split("-"))
-                for lam in grid:
+                for lam in sweep_grid[row.model]:
                     law = fitter(order, single=single, lam=lam)
-                    row.sweep[float(lam)] = play(law, comp, cfg.sweep_episodes)
+                    row.sweep[float(lam)] = play(law, sweep_level, cfg.sweep_episodes)
                 stamp(
-                    f"sweep {row.key}: "
+                    f"sweep {row.key} at {sweep_level}: "
                     + ", ".join(f"λ {k:g} {c.mean:.1f}" for k, c in row.sweep.items())
                 )
-            # 4. every row at every level
-            for row in rows:
-                order = PRIMITIVES if row.name == "single" else tuple(row.name.split("-"))
-                law = fitters[row.model](order, single=row.name == "single")
-                for lv in levels:
-                    if lv not in row.cells:
-                        row.cells[lv] = play(law, lv, cfg.level_episodes)
-            stamp("levels done")
+            phase("sweep")
             level_fits = {m: dict(f.cache.fits) for m, f in fitters.items()}
         finally:
             demos.close()
     finally:
         if own_pool:
             ex.__exit__(None, None, None)
-    report = _report(
-        cfg, rows, oracle, comp, nxt, levels, level_fits, time.perf_counter() - t0, models[0][0]
-    )
-    _write(root, report, rows, oracle, comp, levels)
+    report = _report(cfg, rows, oracle, levels, ladder, alloc, sweep_level, level_fits, primary)
+    _write(root, report, rows, oracle, levels, sweep_level)
+    phase("report")
+    report["phases"] = {k: round(v, 2) for k, v in phases.items()}
+    report["wall_time"] = time.perf_counter() - t0
+    from prioctl.io.atomic import atomic_path
+
+    with atomic_path(root / "table.json") as tmp:  # with the report phase's time
+        tmp.write_text(json.dumps(report, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    with atomic_path(root / "table.md") as tmp:
+        tmp.write_text(table_markdown(report), encoding="utf-8")
+    stamp("phases: " + ", ".join(f"{k} {v:.0f} s" for k, v in phases.items()))
     return report
+
+
+def _most_separating(lin: dict[str, dict[str, Cell]], levels: Sequence[str]) -> str:
+    """The level whose Friedman test over the main rows has the smallest p (the first of
+    equals)."""
+    from prioctl.stats import friedman
+
+    best, best_p = levels[0], math.inf
+    for lv in levels:
+        p = friedman({r: c[lv].hits for r, c in lin.items()}).p_value
+        if p < best_p:
+            best, best_p = lv, p
+    return best
 
 
 def _held_mean(law: PrioritizedLaw) -> float:
@@ -582,23 +793,63 @@ def _held_mean(law: PrioritizedLaw) -> float:
     return float(d.mean) if d is not None else float("nan")
 
 
+def critical_difference(k: int, n: int, alpha: float = 0.05) -> float:
+    """Nemenyi's critical difference of mean ranks for k controllers over n blocks
+    (Demšar 2006): q_α √(k(k+1)/(6n)), q_α the studentized range quantile ÷ √2
+    (:data:`scipy.stats.studentized_range`)."""
+    from scipy import stats
+
+    if k < 2 or n < 1:
+        return math.nan
+    q = float(stats.studentized_range.ppf(1 - alpha, k, np.inf)) / math.sqrt(2)
+    return q * math.sqrt(k * (k + 1) / (6.0 * n))
+
+
 def _report(
     cfg: StudyConfig,
     rows: list[Row],
     oracle: Row,
-    comp: str,
-    nxt: str | None,
     levels: list[str],
+    ladder: list[str],
+    alloc: Allocation,
+    sweep_level: str,
     level_fits: dict[str, dict[str, int]],
-    wall: float,
     primary: str,
 ) -> dict[str, Any]:
     import prioctl
     from prioctl.laws.settings import RULE_TEXT
+    from prioctl.stats import friedman
 
-    linear = {r.name: r.cells for r in rows if r.model == primary}
+    lin = {r.name: r.cells for r in rows if r.model == primary}
     held = {r.name: r.held_out for r in rows if r.model == primary}
     rule = rows[0].hyper["rule"]
+    main = {"oracle": oracle.cells, **lin}
+    per_level: dict[str, Any] = {}
+    for lv in levels:
+        fr = friedman({row_label(r): c[lv].hits for r, c in main.items()})
+        per_level[lv] = {
+            "episodes": alloc.played[lv],
+            "saturated": lv in alloc.saturated,
+            "friedman": fr.to_dict(),
+            "findings": findings({r: c[lv].hits for r, c in lin.items()}, held),
+        }
+    pooled_levels = [lv for lv in ladder if lv in levels]
+    pooled_hits = {r: [h for lv in pooled_levels for h in c[lv].hits] for r, c in main.items()}
+    fr_all = friedman({row_label(r): v for r, v in pooled_hits.items()})
+    n_blocks = len(next(iter(pooled_hits.values())))
+    from prioctl.stats import summarize
+
+    pooled = {
+        "rows": {r: summarize(v, cfg.cap).to_dict() for r, v in pooled_hits.items()},
+        "levels": pooled_levels,
+        "blocks": n_blocks,
+        "friedman": fr_all.to_dict(),
+        "critical_difference": critical_difference(len(pooled_hits), n_blocks),
+        "findings": findings({r: v for r, v in pooled_hits.items() if r != "oracle"}, held),
+    }
+    verdicts = ladder_verdicts(
+        {lv: per_level[lv]["findings"] for lv in pooled_levels}, pooled_levels, alloc.saturated
+    )
     out_rows = []
     for r in [*rows, oracle]:
         out_rows.append(
@@ -608,19 +859,10 @@ def _report(
                 "model": r.model,
                 "hyperparameters": r.hyper,
                 "held_out_task_error": None if not math.isfinite(r.held_out) else r.held_out,
-                "comparison": r.cells[comp].to_dict(),
-                "next": None if nxt is None else r.cells[nxt].to_dict(),
-                "mismatch": r.cells[MISMATCH].to_dict(),
-                "levels": {lv: r.cells[lv].to_dict() for lv in levels},
+                "levels": {lv: r.cells[lv].to_dict() for lv in levels if lv in r.cells},
                 "sweep": {f"{k:g}": c.to_dict() for k, c in r.sweep.items()},
                 "paper_simulation": list(PAPER_SIM[r.name]) if r.name in PAPER_SIM else None,
                 "paper_real_robot": list(PAPER_REAL[r.name]) if r.name in PAPER_REAL else None,
-                # the headline numbers of the row, at the comparison level
-                "hits": r.cells[comp].hits,
-                "mean": r.cells[comp].mean,
-                "std": r.cells[comp].std,
-                "ci95": list(r.cells[comp].ci95),
-                "interval": list(r.cells[comp].ci95),
             }
         )
     return {
@@ -632,68 +874,84 @@ def _report(
             "settings": dict(cfg.models()[0][1].to_dict()),
         },
         "primary_model": primary,
-        "comparison_level": comp,
-        "next_level": nxt,
-        "comparison_rule": f"the hardest level of the ladder at which the oracle keeps at "
-        f"least {ORACLE_SHARE:.0%} of the cap ({cfg.cap}) over {cfg.episodes} episodes",
-        "mismatch_level": MISMATCH,
         "levels": levels,
+        "ladder": ladder,
+        "mismatch_level": MISMATCH,
+        "saturated": list(alloc.saturated),
+        "episodes_per_level": dict(alloc.played),
+        "blocks_played": [list(b) for b in alloc.order],
+        "decision_rule": DECISION_RULE,
         "selection_rule": f"{rule}: {RULE_TEXT[rule]} (k-fold over recorded variants, the "
         "same rule for every row)",
+        "separating_level": sweep_level,
+        "sweep_level": sweep_level,
         "rows": out_rows,
-        "findings": findings(linear, comp, held),
-        "findings_next": None if nxt is None else findings(linear, nxt, held),
-        "findings_mismatch": findings(linear, MISMATCH, held),
+        "per_level": per_level,
+        "pooled": pooled,
+        "ladder_verdicts": verdicts,
         "level_fits": level_fits,
-        "wall_time": wall,
     }
 
 
-def _fmt(c: dict[str, Any]) -> str:
+def _cell_text(c: dict[str, Any] | None) -> str:
+    if c is None:
+        return ""
     lo, hi = c["ci95"]
-    return f"{c['mean']:.2f} ± {c['std']:.2f} [{lo:.1f}, {hi:.1f}]"
+    rate = c.get("miss_rate")
+    return f"{c['mean']:.2f} [{lo:.1f}, {hi:.1f}]" + (f" · {rate:.3f}" if rate is not None else "")
+
+
+_WORD = {True: "holds", False: "does not hold", None: "undecided"}
 
 
 def table_markdown(rep: dict[str, Any]) -> str:
-    """``table.md``: Table I with ours beside the paper's, the rule, the findings."""
-    comp = rep["comparison_level"]
-    nxt = rep.get("next_level")
+    """``table.md``: the rule, the rows × levels matrix beside the paper's columns, the
+    mean ranks, and the findings per level and pooled."""
     cfg = rep["config"]
     primary = rep["primary_model"]
+    levels = rep["levels"]
     lines = ["<!-- written by prioctl reproduce -->", "# Table I, reproduced", ""]
     if rep["smoke_run"]:
         lines += ["**SMOKE RUN (`--quick`): short recording, few episodes. Not a result.**", ""]
     lines += [
-        f"Hits per episode: mean ± std [95 % bootstrap interval] over {cfg['episodes']} "
-        f"episodes (cap {cfg['cap']}, seed {cfg['seed']}), the same episodes for every row. "
-        f"Comparison level **{comp}** ({rep['comparison_rule']}); mismatch level "
-        f"**{rep['mismatch_level']}** (the simulated robot differs from the model)"
-        + (
-            f"; and the next harder rung, **{nxt}**, where the oracle falls below 90 % of the "
-            "cap (shown because the comparison level may not separate the rows)"
-            if nxt
-            else ""
-        )
-        + ". The paper's columns are Kober & Peters 2012, Table I (no cap; their simulator "
-        "and robot): our numbers are in another range and are compared by rank, not value.",
+        "## How this table decides",
         "",
-        f"| row | ours @ {comp} | paper (simulation) | ours @ {rep['mismatch_level']} | "
-        "paper (real robot) | " + (f"ours @ {nxt} | " if nxt else "") + "λ | held-out task error |",
-        "| --- | --- | --- | --- | --- | " + ("--- | " if nxt else "") + "--- | --- |",
+        rep["decision_rule"],
+        "",
+        f"Episodes: blocks of {cfg['block']} (seed {cfg['seed']}, cap {cfg['cap']}); every "
+        f"level's first block for every row, then at least {cfg['episodes']} episodes at each "
+        f"level that is not saturated and, within a budget of {cfg['budget']} per row, up to "
+        f"{cfg['max_episodes']}; the kernel rows (extra) at most {cfg['kernel_episodes']} per "
+        "level. Episodes per level: "
+        + ", ".join(
+            f"{lv} {rep['episodes_per_level'][lv]}"
+            + (" (saturated)" if lv in rep["saturated"] else "")
+            for lv in levels
+        )
+        + ".",
+        "",
+        "## Hits per episode",
+        "",
+        "Cells: mean hits [95 % bootstrap interval] · per-hit miss rate (misses ÷ hits "
+        "attempted; the cap censors hits, not this rate). The paper's columns are Kober & "
+        "Peters 2012, Table I (no cap; their simulator and robot; mean ± std): our numbers "
+        f"are in another range and are compared by rank, not value. {MISMATCH} is our "
+        "real-robot column.",
+        "",
+        "| row | " + " | ".join(levels) + " | paper (simulation) | paper (real robot) | λ |",
+        "| --- | " + " | ".join("---" for _ in levels) + " | --- | --- | --- |",
     ]
     for r in rep["rows"]:
-        ps = r["paper_simulation"]
-        pr = r["paper_real_robot"]
+        ps, pr = r["paper_simulation"], r["paper_real_robot"]
         label = r["label"] + (f" ({r['model']})" if r["model"] not in (primary, "oracle") else "")
         lam = r["hyperparameters"].get("lam")
-        ho = r["held_out_task_error"]
+        own = r["model"] == primary
         lines.append(
-            f"| {label} | {_fmt(r['comparison'])} | "
-            f"{'' if ps is None or r['model'] != primary else f'{ps[0]:.2f} ± {ps[1]:.2f}'} | "
-            f"{_fmt(r['mismatch'])} | "
-            f"{'' if pr is None or r['model'] != primary else f'{pr[0]:.2f} ± {pr[1]:.2f}'} | "
-            + (f"{_fmt(r['next'])} | " if nxt else "")
-            + f"{'' if lam is None else f'{lam:g}'} | {'' if ho is None else f'{ho:.3f}'} |"
+            f"| {label} | "
+            + " | ".join(_cell_text(r["levels"].get(lv)) for lv in levels)
+            + f" | {'' if ps is None or not own else f'{ps[0]:.2f} ± {ps[1]:.2f}'}"
+            + f" | {'' if pr is None or not own else f'{pr[0]:.2f} ± {pr[1]:.2f}'}"
+            + f" | {'' if lam is None else f'{lam:g}'} |"
         )
     lin = next(r for r in rep["rows"] if r["model"] == primary)["hyperparameters"]
     lines += [
@@ -709,16 +967,54 @@ def table_markdown(rep: dict[str, Any]) -> str:
             f"Kernel rows: {h['kernel']} kernel, λ from {cfg['kernel_lam_grid']} by the same "
             f"rule, at most {cfg['kernel_max_support']} support samples per level."
         )
-    sections = [(f"at {comp}", "findings"), (f"at {rep['mismatch_level']}", "findings_mismatch")]
-    if nxt:
-        sections.append((f"at {nxt}, the next rung", "findings_next"))
-    for title, key in sections:
-        lines += ["", f"## The paper's findings in our run ({title}, {primary} rows)", ""]
-        for f in rep[key]:
-            verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
-            lines.append(f"- **{f['claim']}**: {verdict}. {f['text']}")
+    pooled = rep["pooled"]
+    fr = pooled["friedman"]
+    ranks = sorted(fr["mean_ranks"].items(), key=lambda kv: kv[1])
+    lines += [
+        "",
+        "## Mean ranks",
+        "",
+        f"Friedman test over the {pooled['blocks']} (level, episode) blocks of the ladder "
+        f"({', '.join(pooled['levels'])}), the oracle and the {primary} rows: p "
+        f"{fr['p_value']:.3g}. Mean ranks (1 = most hits): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in ranks)
+        + f". Rows whose mean ranks differ by less than {pooled['critical_difference']:.2f} "
+        "(Nemenyi's critical difference at 5 %) are not told apart by the ranks (ranks.png). "
+        "Per level: "
+        + ", ".join(f"{lv} p {rep['per_level'][lv]['friedman']['p_value']:.2g}" for lv in levels)
+        + ".",
+        "",
+        f"## The paper's findings in our run ({primary} rows)",
+        "",
+        "Along the ladder:",
+        "",
+    ]
+    for f in pooled["findings"]:
+        lines.append(f"- **{f['claim']}**: {rep['ladder_verdicts'].get(f['id'], '')}.")
+    lines += ["", "### Pooled over the ladder", ""]
+    for f in pooled["findings"]:
+        lines.append(f"- **{f['claim']}**: {_WORD[f['holds']]}. {f['text']}")
+    for lv in levels:
+        pl = rep["per_level"][lv]
+        lines += ["", f"### At {lv} ({pl['episodes']} episodes)", ""]
+        if pl["saturated"]:
+            lines.append(
+                "Saturated: every row and the oracle kept the cap in every episode of the first "
+                "block; nothing here tells rows apart."
+            )
+            continue
+        for f in pl["findings"]:
+            lines.append(f"- **{f['claim']}**: {_WORD[f['holds']]}. {f['text']}")
+    wall = rep.get("wall_time")
+    lines += [""]
+    if wall is not None:
+        ph = rep.get("phases") or {}
+        lines.append(
+            f"Wall time {wall:.0f} s"
+            + (f" ({', '.join(f'{k} {v:.0f} s' for k, v in ph.items())})" if ph else "")
+            + f"; prioctl {rep['prioctl']}."
+        )
     env = rep.get("environment")
-    lines += ["", f"Wall time {rep['wall_time']:.0f} s; prioctl {rep['prioctl']}."]
     if env:
         lines += ["", "Made with " + environment_line(env) + "."]
     lines.append("")
@@ -738,8 +1034,8 @@ def _write(
     rep: dict[str, Any],
     rows: list[Row],
     oracle: Row,
-    comp: str,
     levels: list[str],
+    sweep_level: str,
 ) -> None:
     from prioctl.io.atomic import atomic_path
 
@@ -751,76 +1047,68 @@ def _write(
     put("table.md", table_markdown(rep))
     table_rows = []
     for r in rep["rows"]:
-        c, m = r["comparison"], r["mismatch"]
-        ps, pr = r["paper_simulation"], r["paper_real_robot"]
-        table_rows.append(
-            [
-                r["row"],
-                r["model"],
-                c["level"],
-                c["mean"],
-                c["std"],
-                *c["ci95"],
-                m["mean"],
-                m["std"],
-                *m["ci95"],
-                None if ps is None else ps[0],
-                None if ps is None else ps[1],
-                None if pr is None else pr[0],
-                None if pr is None else pr[1],
-                r["hyperparameters"].get("lam"),
-                r["held_out_task_error"],
-                *(
-                    [None] * 5
-                    if r["next"] is None
-                    else [
-                        r["next"]["level"],
-                        r["next"]["mean"],
-                        r["next"]["std"],
-                        *r["next"]["ci95"],
-                    ]
-                )[:5],
-            ]
-        )
+        for lv in levels:
+            c = r["levels"].get(lv)
+            if c is None:
+                continue
+            ps, pr = r["paper_simulation"], r["paper_real_robot"]
+            table_rows.append(
+                [
+                    r["row"], r["model"], lv, c["episodes"], c["mean"], c["std"], *c["ci95"],
+                    c["miss_rate"], *c["miss_rate_ci95"], c["at_cap"],
+                    None if ps is None else ps[0], None if ps is None else ps[1],
+                    None if pr is None else pr[0], None if pr is None else pr[1],
+                    r["hyperparameters"].get("lam"), r["held_out_task_error"],
+                ]
+            )  # fmt: skip
     put(
         "table.csv",
         _csv_text(
             [
-                "row", "model", "level", "mean", "std", "ci_low", "ci_high",
-                "mismatch_mean", "mismatch_std", "mismatch_ci_low", "mismatch_ci_high",
+                "row", "model", "level", "episodes", "mean", "std", "ci_low", "ci_high",
+                "miss_rate", "miss_rate_low", "miss_rate_high", "at_cap",
                 "paper_sim_mean", "paper_sim_std", "paper_real_mean", "paper_real_std",
                 "lam", "held_out_task_error",
-                "next_level", "next_mean", "next_std", "next_ci_low", "next_ci_high",
             ],
             table_rows,
         ),
     )  # fmt: skip
     sweep = [
-        [r.name, r.model, lam, c.mean, c.std, *c.ci95, len(c.hits)]
+        [r.name, r.model, sweep_level, lam, c.mean, c.std, *c.ci95, len(c.hits)]
         for r in rows
         for lam, c in r.sweep.items()
     ]
     put(
         "sweep.csv",
-        _csv_text(["row", "model", "lam", "mean", "std", "ci_low", "ci_high", "episodes"], sweep),
+        _csv_text(
+            ["row", "model", "level", "lam", "mean", "std", "ci_low", "ci_high", "episodes"],
+            sweep,
+        ),
     )
     lv_rows = [
         [r.name, r.model, lv, r.cells[lv].mean, r.cells[lv].std, *r.cells[lv].ci95,
-         len(r.cells[lv].hits)]
+         len(r.cells[lv].hits), lv in rep["saturated"]]
         for r in [oracle, *rows]
         for lv in levels
+        if lv in r.cells
     ]  # fmt: skip
     put(
         "levels.csv",
         _csv_text(
-            ["row", "model", "level", "mean", "std", "ci_low", "ci_high", "episodes"], lv_rows
+            ["row", "model", "level", "mean", "std", "ci_low", "ci_high", "episodes",
+             "saturated"],
+            lv_rows,
         ),
-    )
-    from prioctl.plots import plot_levels, plot_sweep, plot_table
+    )  # fmt: skip
+    from prioctl.plots import plot_levels, plot_ranks, plot_survival, plot_sweep, plot_table
 
     with atomic_path(root / "table.png") as tmp:
         plot_table(rep, tmp)
     with atomic_path(root / "sweep.png") as tmp:
-        plot_sweep(rows, comp, tmp)
+        plot_sweep(rows, sweep_level, tmp)
     with atomic_path(root / "levels.png") as tmp:
         plot_levels([oracle, *rows], levels, tmp)
+    with atomic_path(root / "survival.png") as tmp:
+        plot_survival(rep, tmp)
+    with atomic_path(root / "ranks.png") as tmp:
+        plot_ranks(rep, tmp)

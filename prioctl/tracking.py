@@ -76,9 +76,9 @@ class TaskTracking:
     def interval(self, kind: str = "position", confidence: float = 0.95) -> tuple[float, float]:
         """Percentile-bootstrap interval of the mean over episodes (deterministic, as
         :meth:`prioctl.evaluation.Evaluation.interval`)."""
-        from prioctl.evaluation import bootstrap_interval
+        from prioctl.stats import mean_interval
 
-        return bootstrap_interval(self._values(kind), confidence)
+        return mean_interval(self._values(kind), confidence)
 
     def _values(self, kind: str) -> list[float]:
         kinds = ("position", "acceleration", "relative")

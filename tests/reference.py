@@ -48,7 +48,8 @@ def reference_of(report: dict[str, Any]) -> dict[str, Any]:
         "command": "prioctl " + " ".join(QUICK_ARGS),
         "regenerate": REGENERATE,
         "environment": report.get("environment", {}),
-        "comparison_level": report["comparison_level"],
+        "episodes_per_level": report["episodes_per_level"],
+        "saturated": report["saturated"],
         "rows": rows,
     }
 
@@ -57,8 +58,9 @@ def moved(ref: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
     """One line per difference between two references: a row or level that is new or
     gone, a chosen λ, or an episode whose hits moved (``row at level, episode k: a → b``)."""
     out: list[str] = []
-    if ref["comparison_level"] != fresh["comparison_level"]:
-        out.append(f"comparison level: {ref['comparison_level']} → {fresh['comparison_level']}")
+    for key in ("episodes_per_level", "saturated"):
+        if ref.get(key) != fresh.get(key):
+            out.append(f"{key.replace('_', ' ')}: {ref.get(key)} → {fresh.get(key)}")
     for key in sorted(set(ref["rows"]) | set(fresh["rows"])):
         a, b = ref["rows"].get(key), fresh["rows"].get(key)
         if a is None or b is None:

@@ -13,16 +13,14 @@ from click.testing import CliRunner
 
 from prioctl.study import (
     PAPER_ROWS,
-    Cell,
     StudyConfig,
-    comparison_level,
     findings,
     reproduce,
 )
 from tests import reference
 
 OUTPUTS = [
-    "table.md", "table.json", "table.csv", "table.png",
+    "table.md", "table.json", "table.csv", "table.png", "survival.png", "ranks.png",
     "sweep.png", "sweep.csv", "levels.png", "levels.csv", "demos.h5",
 ]  # fmt: skip
 
@@ -49,7 +47,7 @@ def test_pngs_open_and_are_not_one_colour(quick: tuple[Path, str]) -> None:
     import matplotlib.image as mpimg
 
     out, _ = quick
-    for name in ("table.png", "sweep.png", "levels.png"):
+    for name in ("table.png", "sweep.png", "levels.png", "survival.png", "ranks.png"):
         img = mpimg.imread(out / name)
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
         flat = img.reshape(-1, img.shape[2])
@@ -63,32 +61,57 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
     assert [r["row"] for r in linear] == list(PAPER_ROWS)
     assert [r["row"] for r in rep["rows"] if r["model"] == "oracle"] == ["oracle"]
     cfg = rep["config"]
+    levels = rep["levels"]
+    assert set(rep["ladder"]) < set(levels) and "mismatch" in levels
     for r in rep["rows"]:
-        assert len(r["hits"]) == cfg["episodes"]
-        assert r["mean"] == pytest.approx(np.mean(r["hits"]))
-        assert r["std"] == pytest.approx(np.std(r["hits"]))
-        lo, hi = r["ci95"]
-        assert min(r["hits"]) <= lo <= r["mean"] <= hi <= max(r["hits"])
         assert r["hyperparameters"]
+        for lv in levels:  # every row at every level: the per-episode hits are kept
+            c = r["levels"][lv]
+            assert len(c["hits"]) == c["episodes"] >= 1
+            assert all(0 <= h <= cfg["cap"] for h in c["hits"])
+            assert c["mean"] == pytest.approx(np.mean(c["hits"]))
+            assert c["std"] == pytest.approx(np.std(c["hits"]))
+            lo, hi = c["ci95"]
+            assert min(c["hits"]) <= lo <= c["mean"] <= hi <= max(c["hits"])
+            assert c["at_cap"] == sum(h >= cfg["cap"] for h in c["hits"])
+            if r["model"] != "kernel":  # the main rows and the oracle play every block
+                assert c["episodes"] == rep["episodes_per_level"][lv]
         if r["model"] != "oracle":
             assert r["hyperparameters"]["rule"] == "joint"
             assert "lam" in r["hyperparameters"]
-    assert rep["comparison_level"] in rep["levels"]
-    from prioctl.environment import environment, environment_line
-
-    assert rep["environment"] == environment()  # what the table was made with
-    assert environment_line(environment()) in (out / "table.md").read_text()
-    # the rule: the oracle's own numbers decide the level
-    oracle = next(r for r in rep["rows"] if r["row"] == "oracle")
-    means = {lv: oracle["levels"][lv]["mean"] for lv in rep["levels"]}
-    ladder = [lv for lv in rep["levels"] if lv != "mismatch"]
-    assert rep["comparison_level"] == comparison_level(means, ladder, cfg["cap"])
+    # saturated: every main row kept the cap in every episode of the level's first block
+    for lv in levels:
+        first = [
+            r["levels"][lv]["hits"][: cfg["block"]] for r in rep["rows"] if r["model"] != "kernel"
+        ]
+        full = all(h >= cfg["cap"] for hits in first for h in hits)
+        kern = [
+            r["levels"][lv]["hits"][: cfg["block"]] for r in rep["rows"] if r["model"] == "kernel"
+        ]
+        full = full and all(h >= cfg["cap"] for hits in kern for h in hits)
+        assert (lv in rep["saturated"]) == full, lv
+        if lv not in rep["saturated"]:
+            assert rep["episodes_per_level"][lv] >= cfg["episodes"]
+    # per level and pooled verdicts, decided by the paired tests
+    ids = {"best_order", "hit_on_top", "swap_best", "inversions", "beat_single"}
+    for lv in levels:
+        assert {f["id"] for f in rep["per_level"][lv]["findings"]} == ids
+    assert {f["id"] for f in rep["pooled"]["findings"]} == ids
+    assert set(rep["ladder_verdicts"]) == ids
+    pooled = rep["pooled"]
+    assert pooled["blocks"] == sum(rep["episodes_per_level"][lv] for lv in rep["ladder"])
+    md = (out / "table.md").read_text()
+    assert md.index("How this table decides") < md.index("| row |")  # the rule first
+    for lv in levels:
+        assert f"### At {lv}" in md
+    assert "Pooled over the ladder" in md and "Mean ranks" in md
     with open(out / "table.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
-    assert len(table) == len(rep["rows"])
+    assert len(table) == sum(len(r["levels"]) for r in rep["rows"])
     with open(out / "sweep.csv", newline="") as fh:
         sweep = list(csv.DictReader(fh))
     assert {r["row"] for r in sweep} == set(PAPER_ROWS)
+    assert {r["level"] for r in sweep} == {rep["separating_level"]}
 
 
 def test_same_table_for_jobs(tmp_path: Path) -> None:
@@ -97,9 +120,9 @@ def test_same_table_for_jobs(tmp_path: Path) -> None:
     cfg = StudyConfig.smoke(seconds=2.0, episodes=2)
     a = reproduce(tmp_path / "a", replace(cfg, jobs=1), log=print)
     b = reproduce(tmp_path / "b", replace(cfg, jobs=2), log=print)
-    hits = [h for r in a["rows"] for h in r["hits"]]
+    hits = [h for r in a["rows"] for c in r["levels"].values() for h in c["hits"]]
     assert len(set(hits)) > 1, "every episode alike: the comparison could not fail"
-    strip = ("wall_time", "config")
+    strip = ("wall_time", "config", "phases")
     assert {k: v for k, v in a.items() if k not in strip} == {
         k: v for k, v in b.items() if k not in strip
     }
@@ -176,84 +199,132 @@ def test_reference_names_a_moved_episode(quick: tuple[Path, str]) -> None:
     assert moved == [f"{key} at {level}, episode {k}: {was} → {hits} hits"]
 
 
-# -- the findings, decided from numbers ----------------------------------------------------
-def _rows(means: dict[str, list[int]], level: str = "L") -> dict[str, dict[str, Cell]]:
-    return {r: {level: Cell(level, means[r])} for r in PAPER_ROWS}
+# -- the findings, decided by paired tests -------------------------------------------------
+def _noisy(base: int, n: int = 12, seed: int = 0) -> list[int]:
+    """n episodes around ``base`` hits (the same noise for every row: paired)."""
+    rng = np.random.default_rng(seed)
+    return [int(base + d) for d in rng.integers(-1, 2, size=n)]
 
 
 def test_findings_paper_like_numbers() -> None:
+    noise = _noisy(0)
     hits = {
-        "single": [5, 6, 5, 6],
-        "hit-move-orient": [20, 21, 20, 21],
-        "hit-orient-move": [15, 16, 15, 16],
-        "move-hit-orient": [12, 13, 12, 13],
-        "move-orient-hit": [9, 9, 10, 10],
-        "orient-hit-move": [8, 8, 7, 7],
-        "orient-move-hit": [1, 2, 1, 2],
+        "single": [5 + d for d in noise],
+        "hit-move-orient": [20 + d for d in noise],
+        "hit-orient-move": [15 + d for d in noise],
+        "move-hit-orient": [12 + d for d in noise],
+        "move-orient-hit": [9 + d for d in noise],
+        "orient-hit-move": [8 + d for d in noise],
+        "orient-move-hit": [1 + d for d in noise],
     }
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    f = {x["id"]: x for x in findings(hits)}
     assert f["best_order"]["holds"] is True and f["best_order"]["ours"] == "hit⪰move⪰orient"
     assert f["hit_on_top"]["holds"] is True
     sw = f["swap_best"]
     assert sw["holds"] is True and sw["separated"] is True
-    inv = f["inversions"]
-    assert inv["holds"] is True
+    assert f["inversions"]["holds"] is True
     beat = f["beat_single"]
     assert beat["ours"] == 5 and beat["worse"] == 1 and beat["holds"] is True
     assert beat["paper"] == 4  # "all but two" (Sect. IV)
 
 
+def test_findings_overlapping_intervals_can_still_be_separated_paired() -> None:
+    """Every row one hit above the single model in every episode, with a spread across
+    episodes much larger than that: the marginal intervals overlap, the paired tests
+    separate."""
+    from prioctl.stats import mean_interval
+
+    base = [2, 30, 7, 18, 11, 25, 4, 14, 29, 9, 21, 16]
+    hits = {r: [b + 1 for b in base] for r in PAPER_ROWS}
+    hits["single"] = base
+    _, hi = mean_interval(base)
+    lo1, _ = mean_interval(hits["hit-move-orient"])
+    assert lo1 < hi  # overlapping marginal intervals
+    f = {x["id"]: x for x in findings(hits)}
+    assert f["beat_single"]["ours"] == 6 and f["beat_single"]["holds"] is True
+
+
 def test_findings_ties_are_undecided_not_the_papers_order() -> None:
-    hits = {r: [10, 10, 10] for r in PAPER_ROWS}
-    hits["move-orient-hit"] = [10, 11, 10]  # best by a hair, tied with the rest
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    hits = {r: [10, 10, 10, 10] for r in PAPER_ROWS}
+    hits["move-orient-hit"] = [10, 11, 10, 10]  # best by a hair, not separated
+    f = {x["id"]: x for x in findings(hits)}
     assert f["best_order"]["ours"] == "move⪰orient⪰hit"
     assert f["best_order"]["holds"] is None
+    assert "smallest difference" in f["best_order"]["text"]
     assert f["hit_on_top"]["holds"] is None
     assert f["beat_single"]["ours"] == 0
     assert f["beat_single"]["holds"] is None  # nothing separated: undecided, not False
-    sw = f["swap_best"]
-    assert sw["holds"] is None  # lower means, but not separated
+    assert f["swap_best"]["holds"] is None  # lower means, but not separated
 
 
 def test_findings_single_model_beats_enough_orders_to_refute() -> None:
-    hits = {r: [20, 21, 20] for r in PAPER_ROWS}
-    hits["single"] = [10, 11, 10]
+    noise = _noisy(0)
+    hits = {r: [20 + d for d in noise] for r in PAPER_ROWS}
+    hits["single"] = [10 + d for d in noise]
     for r in ("hit-orient-move", "move-hit-orient", "move-orient-hit"):
-        hits[r] = [2, 3, 2]  # three orders below the single model, separated
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+        hits[r] = [2 + d for d in noise]  # three orders below the single model, separated
+    f = {x["id"]: x for x in findings(hits)}
     beat = f["beat_single"]
     assert beat["ours"] == 3 and beat["worse"] == 3
     assert beat["holds"] is False  # at most 3 of 6 can beat it: "all but two" fails
-    hits["move-orient-hit"] = [10, 11, 10]  # now tied with the single model
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    hits["move-orient-hit"] = list(hits["single"])  # now the same as the single model
+    f = {x["id"]: x for x in findings(hits)}
     assert f["beat_single"]["ours"] == 3 and f["beat_single"]["holds"] is None
 
 
-def test_findings_swap_that_does_not_lower() -> None:
-    hits = {r: [2, 3, 2] for r in PAPER_ROWS}
-    hits["hit-move-orient"] = [20, 21, 20]
-    hits["move-hit-orient"] = [20, 21, 20]  # a swap of the best that scores the same
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
-    assert f["swap_best"]["holds"] is False
-    inv = f["inversions"]
-    assert inv["holds"] is not True
-
-
 def test_findings_other_best_order() -> None:
-    hits = {r: [3, 3, 4] for r in PAPER_ROWS}
-    hits["orient-move-hit"] = [30, 31, 30]
-    f = {x["id"]: x for x in findings(_rows(hits), "L")}
+    noise = _noisy(0)
+    hits = {r: [3 + d for d in noise] for r in PAPER_ROWS}
+    hits["orient-move-hit"] = [30 + d for d in noise]
+    f = {x["id"]: x for x in findings(hits)}
     assert f["best_order"]["holds"] is False
     assert f["hit_on_top"]["holds"] is False
     assert "orient" in f["hit_on_top"]["text"]
 
 
-def test_comparison_rule() -> None:
-    ladder = ["a", "b", "c", "d"]
-    assert comparison_level({"a": 30, "b": 28, "c": 26, "d": 10}, ladder, 30) == "b"
-    assert comparison_level({"a": 30, "b": 20, "c": 28, "d": 10}, ladder, 30) == "c"
-    assert comparison_level({"a": 10, "b": 5, "c": 1, "d": 0}, ladder, 30) == "a"
+def test_ladder_verdicts_from_some_rung_on() -> None:
+    from prioctl.study import ladder_verdicts
+
+    def fs(holds):
+        return [{"id": "x", "holds": holds}]
+
+    per = {"a": fs(None), "b": fs(None), "c": fs(True), "d": fs(True)}
+    v = ladder_verdicts(per, ["a", "b", "c", "d"], saturated=["a"])
+    assert v["x"].startswith("holds from c on") and "b undecided" in v["x"]
+    assert "a saturated" in v["x"]
+    v = ladder_verdicts({"a": fs(True), "b": fs(True)}, ["a", "b"], saturated=[])
+    assert v["x"] == "holds at every rung that is not saturated"
+    v = ladder_verdicts({"a": fs(None), "b": fs(None)}, ["a", "b"], saturated=["a", "b"])
+    assert v["x"].startswith("every rung is saturated")
+
+
+def test_allocation_spends_saved_episodes_where_rows_differ() -> None:
+    """Saturated levels stop after their first block; the others get the floor, then
+    blocks round robin within the budget, up to the maximum."""
+    from prioctl.study import allocate
+
+    cfg = StudyConfig(block=5, episodes=20, max_episodes=30, budget=70)
+    calls = []
+
+    def play(lv: str, first: int, n: int) -> bool:
+        calls.append((lv, first, n))
+        return lv in ("easy", "mid")  # these two keep the cap in their first block
+
+    a = allocate(["easy", "mid", "hard", "harder"], cfg, play)
+    assert a.saturated == ["easy", "mid"]
+    assert a.played["easy"] == a.played["mid"] == 5
+    assert a.played["hard"] >= 20 and a.played["harder"] >= 20
+    assert sum(a.played.values()) <= max(cfg.budget, 5 * 4 + 15 * 2)
+    assert max(a.played.values()) <= cfg.max_episodes
+    # blocks of a level are contiguous: episode k of a level is played once
+    for lv in a.played:
+        starts = [f for (lv2, f, n) in calls if lv2 == lv]
+        sizes = [n for (lv2, f, n) in calls if lv2 == lv]
+        assert starts == list(np.cumsum([0, *sizes[:-1]]))
+    # the budget goes to the open levels once the floor is met: 70 - 20 - 30 = 20 more
+    assert a.played["hard"] + a.played["harder"] == 60
+    a = allocate(["x"], StudyConfig(block=5, episodes=5, max_episodes=60, budget=1000), play)
+    assert a.played["x"] == 60  # up to the maximum
 
 
 # -- bad input -----------------------------------------------------------------------------

@@ -1,0 +1,103 @@
+"""``prioctl compare``: controllers on the same episodes, compared paired."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from .scheduler import dask_executor, scheduler_options
+
+
+@click.command("compare")
+@click.argument("controllers", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--oracle", is_flag=True, help="Add the analytic teacher as a controller.")
+@click.option(
+    "--level",
+    default=None,
+    metavar="NAME",
+    help="Level of difficulty (prioctl eval --list-levels); default: a saved result's, else "
+    "the preset's default.",
+)
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Episodes per controller [default: a saved result's, else 40].",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Seed of the episodes [default: a saved result's, else 0]: episode k is the same "
+    "for every controller.",
+)
+@click.option(
+    "--cap",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Hits per episode at most [default: a saved result's, else the preset's].",
+)
+@click.option(
+    "--preset",
+    "preset_name",
+    default=None,
+    help="Preset name or TOML (default: each law's embedded preset).",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Worker processes (ignored with --scheduler).",
+)
+@scheduler_options
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def compare_cmd(
+    controllers: tuple[Path, ...],
+    oracle: bool,
+    level: str | None,
+    episodes: int | None,
+    seed: int | None,
+    cap: int | None,
+    preset_name: str | None,
+    jobs: int,
+    scheduler: str | None,
+    scheduler_timeout: float,
+    as_json: bool,
+    quiet: bool,
+) -> None:
+    """Is my new law better than my old one?  Play CONTROLLERS on the same episodes and
+    compare every pair, paired.
+
+    CONTROLLERS are law files (played here) and saved `prioctl eval --json` results (taken
+    as they are; the laws are then played on their episodes).  Every pair A − B gets the
+    mean of the per-episode differences with its 95 % bootstrap interval, a sign-flip
+    permutation test, Holm's correction over all pairs, and a verdict: better, worse, or
+    no difference detected (with the smallest difference these episodes could have
+    detected).  Results played on other episodes (seed, level, cap, preset) are refused.
+
+    Example: prioctl compare old.h5 new.h5 --level harsh --episodes 40 --jobs 2
+    """
+    from prioctl.comparing import compare
+
+    with dask_executor(scheduler, scheduler_timeout, quiet=quiet) as executor:
+        res = compare(
+            [str(c) for c in controllers],
+            oracle=oracle,
+            level=level,
+            episodes=episodes,
+            seed=seed,
+            cap=cap,
+            preset=preset_name,
+            jobs=jobs,
+            executor=executor,
+            progress=False if quiet else None,
+        )
+    if as_json:
+        click.echo(json.dumps(res.to_dict(), ensure_ascii=False))
+        return
+    for line in res.lines():
+        click.echo(line)
