@@ -61,7 +61,7 @@ from .scheduler import dask_executor, scheduler_options
     type=click.IntRange(min=1),
     default=None,
     help="Episodes per row over all levels; beyond --episodes per level, blocks go round "
-    "robin to the levels where rows differ while it lasts [default: 150; --quick 12].",
+    "robin to the levels where rows differ while it lasts [default: 140; --quick 12].",
 )
 @click.option(
     "--cap",

@@ -136,8 +136,8 @@ class StudyConfig:
     episodes: int = 40
     block: int = 5
     max_episodes: int = 60
-    budget: int = 150
-    kernel_episodes: int = 20
+    budget: int = 140
+    kernel_episodes: int = 10
     cap: int = 30
     sweep_lams: tuple[float, ...] = (1e-2, 1.0, 1e2, 1e4)
     sweep_episodes: int = 3

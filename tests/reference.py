@@ -1,7 +1,7 @@
 """The reference run: ``prioctl reproduce --quick``'s per-episode hits under the lock.
 
 ``tests/data/reference/quick.json`` holds, for every row of the smoke study and every level
-and λ-sweep point it played, the hits of each episode, with the comparison level, each
+and λ-sweep point it played, the hits of each episode, with the episodes per level, each
 row's chosen λ and the environment it was made with (``prioctl.environment``).
 ``tests/test_reproduce.py`` runs a fresh ``--quick`` and compares it with this file
 exactly: a change of code, data or lock that moves an episode fails there, naming the rows
