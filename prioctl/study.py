@@ -7,8 +7,8 @@ ladder and at ``mismatch`` (the real-robot column), on the same seeded episodes:
 of a level is the same throw, ball and camera noise for every row (common random numbers).
 
 Episodes come in blocks (:func:`allocate`).  The first block of every level is played by
-every row; a level where every row and the oracle kept the cap in every episode of it is
-**saturated** (nothing there can tell rows apart) and gets no more.  The episodes it saves
+every row; a level where every row of the paper (the primary model's) and the oracle kept
+the cap in every episode of it is **saturated** (nothing there can tell rows apart) and gets no more.  The episodes it saves
 go, block by block, to the levels where rows differ: each gets at least
 ``StudyConfig.episodes`` and, while the budget lasts, up to ``max_episodes``.
 
@@ -92,7 +92,7 @@ DECISION_RULE = (
     "hold when one is separated against it, and is undecided otherwise (with the smallest "
     "difference the run could have detected: 80 % power at 5 %). A level where every row and "
     "the oracle kept the cap in every episode of its first block is saturated and decides "
-    "nothing. Pooled: the ladder's levels together, each (level, episode) one pair."
+    "nothing (the kernel rows, extra rows, do not keep a level open). Pooled: the ladder's levels together, each (level, episode) one pair."
 )
 """The rule, as ``table.md`` states it before the numbers."""
 
@@ -712,7 +712,8 @@ def _run(
                     if math.isfinite(c.task_error):  # episode-weighted mean of the blocks
                         prev = cell.task_error if math.isfinite(cell.task_error) else 0.0
                         cell.task_error = (prev * w + c.task_error * len(c.hits)) / len(cell.hits)
-                    full = full and all(h >= cfg.cap for h in c.hits)
+                    if r in main_rows:  # the extra (kernel) rows do not keep a level open
+                        full = full and all(h >= cfg.cap for h in c.hits)
                 stamp(
                     f"{lv} episodes {first}–{first + n - 1}: "
                     + ", ".join(f"{row_label(r.key)} {r.cells[lv].mean:.1f}" for r in main_rows)

@@ -84,11 +84,7 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
         first = [
             r["levels"][lv]["hits"][: cfg["block"]] for r in rep["rows"] if r["model"] != "kernel"
         ]
-        full = all(h >= cfg["cap"] for hits in first for h in hits)
-        kern = [
-            r["levels"][lv]["hits"][: cfg["block"]] for r in rep["rows"] if r["model"] == "kernel"
-        ]
-        full = full and all(h >= cfg["cap"] for hits in kern for h in hits)
+        full = all(h >= cfg["cap"] for hits in first for h in hits)  # kernel rows: extra
         assert (lv in rep["saturated"]) == full, lv
         if lv not in rep["saturated"]:
             assert rep["episodes_per_level"][lv] >= cfg["episodes"]
