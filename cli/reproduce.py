@@ -60,7 +60,8 @@ from .scheduler import dask_executor, scheduler_options
     "--budget",
     type=click.IntRange(min=1),
     default=None,
-    help="Episodes per row over all levels; beyond --episodes per level, blocks go round "
+    help="Episodes per row over all levels for the blocks beyond the floor (the first block "
+    "of every level and --episodes per level where rows differ); blocks go round "
     "robin to the levels where rows differ while it lasts [default: 140; --quick 12].",
 )
 @click.option(

@@ -182,6 +182,9 @@ def compare(
     if len(items) + int(oracle) < 2:
         raise CompareError("compare needs two controllers or more (laws, eval --json, --oracle)")
     saved = {i: read_result(i) for i in items if i.lower().endswith(".json")}
+    kept = list(saved.values())
+    for r in kept[1:]:  # before anything is played
+        check_paired(kept[0].episodes, r.episodes, (kept[0].name, r.name))
     first = 0
     if saved:  # play the laws on the saved results' episodes unless told otherwise
         ref = next(iter(saved.values())).episodes

@@ -537,11 +537,11 @@ class Evaluation:
 
     @property
     def mean(self) -> float:
-        return self.summary().mean
+        return float(np.mean(self.hits))
 
     @property
     def std(self) -> float:
-        return self.summary().std
+        return float(np.std(self.hits))
 
     def task_error(self) -> dict[str, float]:
         """Closed-loop task-space error per task, pooled over the episodes:
@@ -587,8 +587,8 @@ class Evaluation:
         reasons: dict[str, int] = {}
         for r in self.end_reasons:
             reasons[r] = reasons.get(r, 0) + 1
-        lo, hi = self.interval()
         s = self.summary().to_dict()
+        lo, hi = s["ci95"]
         return {
             "controller": self.controller,
             "level": self.level,

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from prioctl.environment import environment
 from prioctl.errors import InvalidParameterError, PrioctlError, UnknownNameError
 
@@ -88,6 +90,9 @@ class OrderScore:
     hits: list[int] | None = None
     task_error: float = float("nan")
     law: PrioritizedLaw | None = field(default=None, repr=False)
+    _ci: tuple[tuple[int, ...], tuple[float, float]] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     @property
     def evaluated(self) -> bool:
@@ -101,15 +106,21 @@ class OrderScore:
 
     @property
     def mean(self) -> float:
-        return self.summary().mean
+        return float(np.mean(self.hits)) if self.hits else float("nan")
 
     @property
     def std(self) -> float:
-        return self.summary().std
+        return float(np.std(self.hits)) if self.hits else float("nan")
 
     @property
     def ci95(self) -> tuple[float, float]:
-        return self.summary().ci95
+        """The BCa interval of the mean hits (computed once per list of hits)."""
+        from prioctl.stats import mean_interval
+
+        key = tuple(self.hits or ())
+        if self._ci is None or self._ci[0] != key:
+            self._ci = (key, mean_interval(list(key)))
+        return self._ci[1]
 
     def to_dict(self) -> dict[str, Any]:
         lo, hi = self.ci95

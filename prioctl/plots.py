@@ -185,7 +185,8 @@ def _panels(plt: Any, rows: Sequence[Row]) -> tuple[Any, Any, list[str]]:
 
 
 def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) -> None:
-    """Hits over λ for every row (95 % intervals), at the comparison level."""
+    """Hits over λ for every row (95 % intervals), at the level of the sweep (in the
+    study: the level where the rows differ most)."""
     plt = _plt()
     fig, axes, models = _panels(plt, rows)
     for ax, model in zip(axes, models, strict=True):

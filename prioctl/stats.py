@@ -228,6 +228,11 @@ class EpisodeSet:
     @classmethod
     def of(cls, d: Mapping[str, Any]) -> EpisodeSet:
         """From an ``eval --json`` object (or :meth:`Evaluation.to_dict`)."""
+        if not d.get("preset_sha256"):
+            raise NotPairedError(
+                "a result without preset_sha256 (written by an older prioctl) cannot be paired: "
+                "evaluate it again"
+            )
         try:
             n = len(d["hits"])
             start = int(d.get("first_episode", 0))
@@ -283,9 +288,10 @@ class Paired:
             up to 13 episodes, else :data:`RESAMPLES` seeded resamples).
         p_holm: the p-value Holm-corrected within its family (= p_value alone).
         detectable: the smallest mean difference these episodes could have detected at
-            :data:`ALPHA` with :data:`POWER`, from the spread of the differences (normal
-            approximation); None where every episode differs by the same amount (no
-            spread to go by).
+            :data:`ALPHA` with :data:`POWER` within its family, from the spread of the
+            differences (normal approximation, :func:`detectable_difference`); ``inf``
+            where the episodes are too few for the test to separate anything; None where
+            every episode differs by the same amount (no spread to go by).
         differing: episodes whose hits differ.
     """
 
@@ -300,6 +306,8 @@ class Paired:
     p_holm: float
     detectable: float | None
     differing: int
+    differences: tuple[float, ...] = field(default=(), repr=False)
+    family: int = 1  # the comparisons its Holm correction was made over
 
     @property
     def verdict(self) -> str:
@@ -328,6 +336,11 @@ class Paired:
             )
         if self.detectable is None:
             return head + "no difference detected"
+        if math.isinf(self.detectable):
+            return head + (
+                f"no difference detected ({self.n} episodes are too few for this test to "
+                "separate any difference)"
+            )
         return head + (
             "no difference detected (the smallest these episodes could detect: "
             f"±{self.detectable:.2f} hits)"
@@ -344,7 +357,10 @@ class Paired:
             "ci95": list(self.ci95),
             "p_value": self.p_value,
             "p_holm": self.p_holm,
-            "detectable": self.detectable,
+            "detectable": None
+            if self.detectable is None or math.isinf(self.detectable)
+            else self.detectable,
+            "too_few_episodes": self.detectable is not None and math.isinf(self.detectable),
             "differing_episodes": self.differing,
             "verdict": self.verdict,
         }
@@ -370,17 +386,34 @@ def sign_flip_p(d: Sequence[float] | np.ndarray, seed: int = SEED) -> float:
     return float(min(1.0, res.pvalue))
 
 
-def detectable_difference(d: Sequence[float] | np.ndarray) -> float | None:
-    """(z₁₋α/₂ + z_power) · s_d / √n: the smallest mean difference a paired test of n
-    episodes detects with :data:`POWER` at :data:`ALPHA` (s_d the differences' standard
-    deviation); None where the differences have no spread."""
+def detectable_difference(d: Sequence[float] | np.ndarray, family: int = 1) -> float | None:
+    """(z₁₋α/(2m) + z_power) · s_d / √n: the smallest mean difference a paired test of n
+    episodes detects with :data:`POWER` at :data:`ALPHA`, Bonferroni-bounded for a family
+    of m comparisons (Holm's first step; s_d the differences' standard deviation).
+
+    ``math.inf`` where no difference could be separated at all: the sign-flip test's
+    smallest p-value with n episodes is 2/2ⁿ, and a family of m needs it below α/m.  None
+    where the differences have no spread to go by.
+    """
     from scipy import stats
 
     x = np.asarray(d, dtype=np.float64)
+    m = max(1, int(family))
+    if x.size == 0 or 2.0 ** (1 - x.size) * m >= ALPHA:
+        return math.inf
     if x.size < 2 or np.ptp(x) == 0.0:
         return None
-    z = float(stats.norm.ppf(1 - ALPHA / 2) + stats.norm.ppf(POWER))
+    z = float(stats.norm.ppf(1 - ALPHA / (2 * m)) + stats.norm.ppf(POWER))
     return z * float(x.std(ddof=1)) / math.sqrt(x.size)
+
+
+def fewest_episodes(family: int = 1) -> int:
+    """The fewest episodes with which the sign-flip test can separate anything in a
+    family of ``family`` comparisons at :data:`ALPHA` (2/2ⁿ < α/m)."""
+    n = 1
+    while 2.0 ** (1 - n) * max(1, family) >= ALPHA:
+        n += 1
+    return n
 
 
 def paired(
@@ -417,6 +450,7 @@ def paired(
         p_holm=p,
         detectable=detectable_difference(d),
         differing=int(np.count_nonzero(d)),
+        differences=tuple(float(v) for v in d),
     )
 
 
@@ -435,12 +469,20 @@ def holm(pvalues: Sequence[float]) -> list[float]:
     return [float(v) for v in out]
 
 
-def correct(family: Sequence[Paired]) -> list[Paired]:
-    """The comparisons with their p-values Holm-corrected over the family."""
+def correct(family: Sequence[Paired], size: int | None = None) -> list[Paired]:
+    """The comparisons with their p-values Holm-corrected over the family (of ``size``
+    comparisons, default: these), and their detectable differences stated for it.
+
+    Each comparison keeps the differences it was made from (:attr:`Paired.differences`).
+    """
     from dataclasses import replace
 
-    adj = holm([c.p_value for c in family])
-    return [replace(c, p_holm=q) for c, q in zip(family, adj, strict=True)]
+    m = len(family) if size is None else size
+    adj = holm([c.p_value for c in family] + [1.0] * (m - len(family)))[: len(family)]
+    return [
+        replace(c, p_holm=q, detectable=detectable_difference(c.differences, m), family=m)
+        for c, q in zip(family, adj, strict=True)
+    ]
 
 
 def compare_all(hits: Mapping[str, Sequence[int]]) -> list[Paired]:

@@ -8,9 +8,10 @@ of a level is the same throw, ball and camera noise for every row (common random
 
 Episodes come in blocks (:func:`allocate`).  The first block of every level is played by
 every row; a level where every row of the paper (the primary model's) and the oracle kept
-the cap in every episode of it is **saturated** (nothing there can tell rows apart) and gets no more.  The episodes it saves
-go, block by block, to the levels where rows differ: each gets at least
-``StudyConfig.episodes`` and, while the budget lasts, up to ``max_episodes``.
+the cap in every episode of it is **saturated** (nothing there can tell rows apart) and
+gets no more.  The episodes it saves go, block by block, to the levels where rows differ:
+each gets at least ``StudyConfig.episodes`` and, while the budget lasts, up to
+``max_episodes``.
 
 The paper's findings are decided at each level and pooled over the ladder by **paired**
 tests (:mod:`prioctl.stats`: per-episode differences, sign-flip permutation tests, Holm's
@@ -92,7 +93,8 @@ DECISION_RULE = (
     "hold when one is separated against it, and is undecided otherwise (with the smallest "
     "difference the run could have detected: 80 % power at 5 %). A level where every row and "
     "the oracle kept the cap in every episode of its first block is saturated and decides "
-    "nothing (the kernel rows, extra rows, do not keep a level open). Pooled: the ladder's levels together, each (level, episode) one pair."
+    "nothing (the kernel rows, extra rows, do not keep a level open). Pooled: the ladder's "
+    "levels together, each (level, episode) one pair."
 )
 """The rule, as ``table.md`` states it before the numbers."""
 
@@ -111,9 +113,10 @@ class StudyConfig:
             where rows differ (not saturated).
         block: episodes per block: every row of a level plays each block.
         max_episodes: the most episodes of a level.
-        budget: episodes per row over every level together; the blocks beyond the first
-            of each level and ``episodes`` of each level where rows differ are handed out
-            while it lasts, round robin, up to ``max_episodes``.
+        budget: episodes per row over every level together, for the blocks beyond the
+            floor: the first block of each level and ``episodes`` at each level where rows
+            differ are played whatever the budget; more blocks are handed out while it
+            lasts, round robin, up to ``max_episodes``.
         kernel_episodes: the kernel rows (extra rows) play at most this many per level.
         cap: hits per episode at most.
         sweep_lams: λ points of the sweep (linear rows).
@@ -222,19 +225,27 @@ class Cell:
     hits: list[int]
     task_error: float = float("nan")
     cap: int | None = None
+    task_episodes: int = 0  # episodes whose task error went into task_error
+    _summary: tuple[tuple[int, ...], HitsSummary] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     def summary(self) -> HitsSummary:
+        """:func:`prioctl.stats.summarize` of the hits (computed once per list of hits)."""
         from prioctl.stats import summarize
 
-        return summarize(self.hits, self.cap)
+        key = tuple(self.hits)
+        if self._summary is None or self._summary[0] != key:
+            self._summary = (key, summarize(self.hits, self.cap))
+        return self._summary[1]
 
     @property
     def mean(self) -> float:
-        return self.summary().mean
+        return float(np.mean(self.hits)) if self.hits else math.nan
 
     @property
     def std(self) -> float:
-        return self.summary().std
+        return float(np.std(self.hits)) if self.hits else math.nan
 
     @property
     def ci95(self) -> tuple[float, float]:
@@ -252,6 +263,14 @@ class Cell:
 # -- the findings, decided by paired tests ---------------------------------------------------
 def _detect_text(family: Sequence[Paired]) -> str:
     """The smallest difference the run could have detected, for an undecided finding."""
+    if any(c.detectable is not None and math.isinf(c.detectable) for c in family):
+        from prioctl.stats import fewest_episodes
+
+        n = family[0].n
+        return (
+            f" With {n} episodes no difference can be separated by these tests (they need at "
+            f"least {fewest_episodes(max(c.family for c in family))})."
+        )
     dets = [c.detectable for c in family if c.detectable is not None]
     if not dets:
         return (
@@ -292,14 +311,26 @@ def findings(
     def fam(pairs: Sequence[tuple[str, str]]) -> list[Paired]:
         return correct([paired(h[a], h[b], (row_label(a), row_label(b))) for a, b in pairs])
 
-    # 1. the best order: the best against every other order
-    vs_best = dict(
-        zip(
-            [r for r in orders if r != best],
-            fam([(best, r) for r in orders if r != best]),
-            strict=True,
-        )
-    )
+    # 1. the best order: the best against every other order, Holm-corrected over all 15
+    # pairs of orders (the best was picked from these episodes: the whole family guards it)
+    from prioctl.stats import compare_all
+
+    every = {(c.a, c.b): c for c in compare_all({row_label(r): h[r] for r in orders})}
+    vs_best = {}
+    for r in orders:
+        if r == best:
+            continue
+        key = (row_label(best), row_label(r))
+        c = every.get(key)
+        if c is None:  # stored the other way round: b − a
+            from dataclasses import replace
+
+            c = every[(row_label(r), row_label(best))]
+            c = replace(
+                c, a=c.b, b=c.a, mean_a=c.mean_b, mean_b=c.mean_a, diff=-c.diff,
+                ci95=(-c.ci95[1], -c.ci95[0]), differences=tuple(-v for v in c.differences),
+            )  # fmt: skip
+        vs_best[r] = c
     tied = [r for r, c in vs_best.items() if not _sep(c)]
     if not tied:
         holds: bool | None = best == paper_best
@@ -562,6 +593,8 @@ def allocate(
                 if target > cfg.episodes and spent >= cfg.budget:
                     break
                 n = min(cfg.block, target - played[lv])
+                if target > cfg.episodes:  # beyond the floor: never past the budget
+                    n = min(n, cfg.budget - spent)
                 one(lv, n)
                 spent += n
                 progress = True
@@ -707,11 +740,12 @@ def _run(
                     k = n if r in main_rows else min(n, cfg.kernel_episodes - first)
                     c = play(None if r is oracle else laws[r.key], lv, k, first)
                     cell = r.cells.setdefault(lv, Cell(lv, [], math.nan, cfg.cap))
-                    w = len(cell.hits)
                     cell.hits += c.hits
                     if math.isfinite(c.task_error):  # episode-weighted mean of the blocks
-                        prev = cell.task_error if math.isfinite(cell.task_error) else 0.0
-                        cell.task_error = (prev * w + c.task_error * len(c.hits)) / len(cell.hits)
+                        w, k = cell.task_episodes, len(c.hits)
+                        prev = cell.task_error if w else 0.0
+                        cell.task_error = (prev * w + c.task_error * k) / (w + k)
+                        cell.task_episodes = w + k
                     if r in main_rows:  # the extra (kernel) rows do not keep a level open
                         full = full and all(h >= cfg.cap for h in c.hits)
                 stamp(
@@ -769,7 +803,10 @@ def _run(
     from prioctl.io.atomic import atomic_path
 
     with atomic_path(root / "table.json") as tmp:  # with the report phase's time
-        tmp.write_text(json.dumps(report, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+        tmp.write_text(
+            json.dumps(_finite(report), indent=1, ensure_ascii=False, allow_nan=False) + "\n",
+            encoding="utf-8",
+        )
     with atomic_path(root / "table.md") as tmp:
         tmp.write_text(table_markdown(report), encoding="utf-8")
     stamp("phases: " + ", ".join(f"{k} {v:.0f} s" for k, v in phases.items()))
@@ -1022,6 +1059,22 @@ def table_markdown(rep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float replaced by None (strict JSON)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def _json_text(rep: dict[str, Any]) -> str:
+    """``table.json``: strict JSON (NaN and ∞ as null)."""
+    return json.dumps(_finite(rep), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+
+
 def _csv_text(header: list[str], rows: list[list[Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -1044,7 +1097,9 @@ def _write(
         with atomic_path(root / name) as tmp:
             tmp.write_text(text, encoding="utf-8")
 
-    put("table.json", json.dumps(rep, indent=1, ensure_ascii=False) + "\n")
+    put(
+        "table.json", json.dumps(_finite(rep), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+    )
     put("table.md", table_markdown(rep))
     table_rows = []
     for r in rep["rows"]:

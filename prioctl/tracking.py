@@ -74,7 +74,7 @@ class TaskTracking:
         return float(np.mean(self._values(kind)))
 
     def interval(self, kind: str = "position", confidence: float = 0.95) -> tuple[float, float]:
-        """Percentile-bootstrap interval of the mean over episodes (deterministic, as
+        """BCa bootstrap interval of the mean over episodes (deterministic, as
         :meth:`prioctl.evaluation.Evaluation.interval`)."""
         from prioctl.stats import mean_interval
 

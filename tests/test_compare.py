@@ -4,14 +4,13 @@ episodes are refused in one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
-from prioctl.laws.law import PrioritizedLaw
+from tests.test_law_guard import _corrupted
 
 LEVEL, EPISODES, CAP = "harsh", 6, 12
 
@@ -25,19 +24,7 @@ def laws(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     demos = prioctl.record(tmp / "d.h5", seconds=4.0, progress=False)
     law = prioctl.fit_law(demos, "hit,move,orient", lam=10.0, folds=3)
     a = law.save(tmp / "a.h5")
-    top = law.levels[0]
-    assert top.theta is not None
-    scaled = PrioritizedLaw(
-        order=law.order,
-        primitives=law.primitives,
-        levels=[dataclasses.replace(top, theta=top.theta * 1.5), *law.levels[1:]],
-        q0=law.q0,
-        kp=law.kp,
-        kd=law.kd,
-        robot_sha256=law.robot_sha256,
-        meta=law.meta,
-        command_range=law.command_range,
-    )
+    scaled = _corrupted(law, 1.5)  # the top level's θ scaled
     return a, scaled.save(tmp / "b.h5")
 
 

@@ -72,6 +72,18 @@ def test_a_loaded_law_keeps_the_environment_it_was_fitted_in(law_path: Path, tmp
     assert validate_file(tmp_path / "again.h5") == []
 
 
+def test_a_law_from_before_keeps_no_environment(law_path: Path, tmp_path) -> None:
+    """Re-saving a law whose file had no environment does not stamp this one on it."""
+    from prioctl.io.laws import load_law
+
+    law = load_law(law_path)
+    law.meta["environment"] = None  # as loaded from a file without env_* attributes
+    again = law.save(tmp_path / "old.h5")
+    with h5py.File(again, "r") as f:
+        assert not [k for k in f["law"].attrs if k.startswith("env_")]
+    assert load_law(again).meta["environment"] is None
+
+
 def test_eval_json_carries_the_environment(law_path: Path) -> None:
     from cli.main import cli
 

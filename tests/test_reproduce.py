@@ -241,8 +241,8 @@ def test_findings_overlapping_intervals_can_still_be_separated_paired() -> None:
 
 
 def test_findings_ties_are_undecided_not_the_papers_order() -> None:
-    hits = {r: [10, 10, 10, 10] for r in PAPER_ROWS}
-    hits["move-orient-hit"] = [10, 11, 10, 10]  # best by a hair, not separated
+    hits = {r: [10] * 12 for r in PAPER_ROWS}
+    hits["move-orient-hit"] = [10, 11, *[10] * 10]  # best by a hair, not separated
     f = {x["id"]: x for x in findings(hits)}
     assert f["best_order"]["ours"] == "move⪰orient⪰hit"
     assert f["best_order"]["holds"] is None
@@ -251,6 +251,10 @@ def test_findings_ties_are_undecided_not_the_papers_order() -> None:
     assert f["beat_single"]["ours"] == 0
     assert f["beat_single"]["holds"] is None  # nothing separated: undecided, not False
     assert f["swap_best"]["holds"] is None  # lower means, but not separated
+    few = {r: h[:4] for r, h in hits.items()}  # 4 episodes: nothing can be separated
+    f = {x["id"]: x for x in findings(few)}
+    assert "With 4 episodes no difference can be separated" in f["best_order"]["text"]
+    assert "at least 10" in f["best_order"]["text"]  # 15 pairs of orders: 2/2^n < 5 %/15
 
 
 def test_findings_single_model_beats_enough_orders_to_refute() -> None:

@@ -195,3 +195,21 @@ def test_other_episodes_are_refused_in_one_line(change: dict, named: str) -> Non
     msg = str(exc.value)
     assert named in msg and "old and new" in msg and "\n" not in msg
     assert stats.paired([1, 2, 3], [1, 2, 3], episodes=(a, stats.EpisodeSet.of(BASE))).diff == 0
+
+
+def test_too_few_episodes_are_said_not_to_detect_anything() -> None:
+    """The sign-flip test's smallest p with n episodes is 2/2^n: with a family of m it can
+    separate nothing while 2/2^n · m ≥ 5 %, and the detectable difference says so."""
+    assert stats.fewest_episodes(1) == 6  # 2/2^6 = 0.031 < 0.05 ≤ 2/2^5
+    assert stats.fewest_episodes(6) == 8  # 6 · 2/2^8 = 0.047
+    assert stats.fewest_episodes(15) == 10
+    assert stats.detectable_difference([1, -1, 2], family=1) == math.inf
+    assert stats.sign_flip_p([1, 2, 3, 4, 5]) > 0.05  # five of one sign: still not separated
+    assert stats.sign_flip_p([1, 2, 3, 4, 5, 6]) < 0.05
+    d = [3, -1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8]
+    one, six = stats.detectable_difference(d, 1), stats.detectable_difference(d, 6)
+    assert one is not None and six is not None and math.isfinite(six) and six > one
+    z = sps.norm.ppf(1 - 0.05 / 12) + sps.norm.ppf(0.8)
+    assert six == pytest.approx(z * np.std(d, ddof=1) / math.sqrt(len(d)))
+    (c,) = stats.correct([stats.paired([1, 2, 3], [0, 0, 0])], size=6)
+    assert c.detectable == math.inf and "too few" in c.line()

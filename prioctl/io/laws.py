@@ -93,8 +93,9 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
             g.attrs["command_min"] = law.command_range[0]
             g.attrs["command_max"] = law.command_range[1]
         # what the law was fitted with (prioctl.environment); a loaded law keeps its own
-        env = meta.get("environment") or environment()
-        for key in ENV_KEYS:
+        # a law loaded from a file without them (environment None) stays without them
+        env = meta["environment"] if "environment" in meta else environment()
+        for key in ENV_KEYS if env else ():
             g.attrs[f"env_{key}"] = str(env.get(key, "unknown"))
         g.attrs["feature_layout"] = (
             "phi = [xdd of the level's inputs..., qd, q, 1]; linear level: "
