@@ -406,7 +406,7 @@ def findings(
             "comparisons": [c.to_dict() for c in sw],
             "text": f"Swapping neighbours of {row_label(best)}: "
             + "; ".join(
-                f"{row_label(s)} {-c.diff:+.2f} hits (Holm p {c.p_holm:.2g})"
+                f"{row_label(s)} {-c.diff or 0.0:+.2f} hits (Holm p {c.p_holm:.2g})"
                 for s, c in zip(swaps, sw, strict=True)
             )
             + f". {len(lower)} of {len(sw)} separated."
