@@ -73,13 +73,14 @@ def compare_cmd(
     compare every pair, paired.
 
     CONTROLLERS are law files (played here) and saved `prioctl eval --json` results (taken
-    as they are; the laws are then played on their episodes).  Every pair A − B gets the
+    as they are; the laws are then played on their episodes).  Every pair A − B (A the
+    one given first) gets the
     mean of the per-episode differences with its 95 % bootstrap interval, a sign-flip
     permutation test, Holm's correction over all pairs, and a verdict: better, worse, or
     no difference detected (with the smallest difference these episodes could have
     detected).  Results played on other episodes (seed, level, cap, preset) are refused.
 
-    Example: prioctl compare old.h5 new.h5 --level harsh --episodes 40 --jobs 2
+    Example: prioctl compare new.h5 old.h5 --level harsh --episodes 40 --jobs 2
     """
     from prioctl.comparing import compare
 

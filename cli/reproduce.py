@@ -48,7 +48,8 @@ from .scheduler import dask_executor, scheduler_options
     type=click.IntRange(min=1),
     default=None,
     help="Episodes per block: every row of a level plays each block; a level whose first "
-    "block every row kept at the cap is saturated and gets no more [default: 5; --quick 1].",
+    "block every linear row and the oracle kept at the cap is saturated and gets no more "
+    "[default: 5; --quick 1].",
 )
 @click.option(
     "--max-episodes",
@@ -60,9 +61,9 @@ from .scheduler import dask_executor, scheduler_options
     "--budget",
     type=click.IntRange(min=1),
     default=None,
-    help="Episodes per row over all levels for the blocks beyond the floor (the first block "
-    "of every level and --episodes per level where rows differ); blocks go round "
-    "robin to the levels where rows differ while it lasts [default: 140; --quick 12].",
+    help="Episodes per row over all levels, first blocks and floors included (those are "
+    "played even past it); more blocks go round robin to the levels where rows differ, up "
+    "to --max-episodes, while the total stays within it [default: 140; --quick 12].",
 )
 @click.option(
     "--cap",
@@ -102,7 +103,8 @@ def reproduce_cmd(
     single model (linear; the linear+rbf kernel law as extra rows; lambda of every row by
     one held-out rule), and plays every row and the oracle at every level of the ladder
     and at mismatch (the real-robot column) on the same seeded episodes, in blocks: a
-    level where every row kept the cap in its first block is saturated and gets no more,
+    level where every linear row and the oracle kept the cap in its first block is saturated
+    and gets no more,
     the others get at least --episodes each.  table.md decides each of the paper's
     findings per level and pooled over the ladder by paired, Holm-corrected tests (the
     rule is written before the numbers), with the mean ranks, and beside the paper's

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -125,15 +125,31 @@ def read_result(path: str | os.PathLike[str]) -> Result:
         raise CompareError(f"{p}: not a readable eval --json result ({msg})") from None
     if not isinstance(d, dict) or not isinstance(d.get("hits"), list):
         raise CompareError(f"{p}: not an eval --json result (no list of hits)")
-    try:
-        hits = [int(h) for h in d["hits"]]
-    except (TypeError, ValueError):
-        raise CompareError(f"{p}: hits must be whole numbers") from None
+    raw = d["hits"]
+    if not raw or not all(isinstance(h, int) and not isinstance(h, bool) for h in raw):
+        raise CompareError(f"{p}: hits must be a non-empty list of whole numbers")
+    hits = [int(h) for h in raw]
     try:
         eps = EpisodeSet.of(d)
     except NotPairedError as exc:
         raise CompareError(f"{p}: {exc}") from None
+    bad = next((k for k, h in enumerate(hits) if not 0 <= h <= eps.cap), None)
+    if bad is not None:
+        raise CompareError(
+            f"{p}: episode {bad} has {hits[bad]} hits, outside 0…{eps.cap} (the cap)"
+        )
     return Result(str(d.get("controller") or p.name), hits, eps, source=str(p))
+
+
+def _is_saved(item: str) -> bool:
+    """A saved ``eval --json`` result: a ``.json`` file, or any file that starts as JSON."""
+    if item.lower().endswith(".json"):
+        return True
+    try:
+        with open(item, "rb") as fh:
+            return fh.read(64).lstrip().startswith(b"{")
+    except OSError:
+        return False
 
 
 def _unique(names: list[str]) -> list[str]:
@@ -181,13 +197,22 @@ def compare(
     items = [str(c) for c in controllers]
     if len(items) + int(oracle) < 2:
         raise CompareError("compare needs two controllers or more (laws, eval --json, --oracle)")
-    saved = {i: read_result(i) for i in items if i.lower().endswith(".json")}
+    saved = {i: read_result(i) for i in items if _is_saved(i)}
     kept = list(saved.values())
     for r in kept[1:]:  # before anything is played
         check_paired(kept[0].episodes, r.episodes, (kept[0].name, r.name))
     first = 0
     if saved:  # play the laws on the saved results' episodes unless told otherwise
         ref = next(iter(saved.values())).episodes
+        asked = {"level": level, "seed": seed, "cap": cap, "episodes": episodes}
+        have = {"level": ref.level, "seed": ref.seed, "cap": ref.cap, "episodes": len(ref.episodes)}
+        wrong = [f"--{k} {v} (the saved results': {have[k]})" for k, v in asked.items()
+                 if v is not None and v != have[k]]  # fmt: skip
+        if wrong:
+            raise NotPairedError(
+                f"{', '.join(wrong)}: saved results are compared on their own episodes; "
+                "leave the option out, or evaluate them again with it"
+            )
         level = ref.level if level is None else level
         cap = ref.cap if cap is None else cap
         seed = ref.seed if seed is None else seed
@@ -206,8 +231,8 @@ def compare(
     }
     results: list[Result] = []
     for item in items:
-        if item in saved:
-            results.append(saved[item])
+        if item in saved:  # a copy each: the same file given twice is two rows
+            results.append(replace(saved[item]))
             continue
         res = evaluate(item, **opts)
         results.append(Result(Path(item).name, list(res.hits), res.episode_set()))

@@ -243,10 +243,15 @@ class EpisodeSet:
                 preset=str(d.get("preset_sha256", "")),
                 episodes=tuple(d.get("episodes_played") or range(start, start + n)),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except KeyError as exc:
             raise NotPairedError(
                 f"a result without {exc} cannot be paired (eval --json writes seed, level, "
                 "cap, preset_sha256 and hits)"
+            ) from None
+        except (TypeError, ValueError):
+            raise NotPairedError(
+                "a result whose seed, cap or first_episode is not a whole number cannot be "
+                "paired (eval --json writes them as such)"
             ) from None
 
     def differences(self, other: EpisodeSet) -> list[str]:

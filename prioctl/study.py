@@ -88,13 +88,15 @@ DECISION_RULE = (
     "camera noise for every row). Two rows are compared by the per-episode differences of "
     "their hits: the mean difference with its 95 % paired bootstrap interval (BCa) and the "
     "two-sided sign-flip permutation test. Each finding is one family of such comparisons, "
-    "Holm-corrected; a comparison counts as separated when its corrected p is below 5 %. A "
-    "finding holds when the comparisons it needs are separated in its direction, does not "
+    "Holm-corrected (the best order's: all 15 pairs of orders, since the best is picked from "
+    "the same episodes); a comparison counts as separated when its corrected p is below 5 %. "
+    "A finding holds when the comparisons it needs are separated in its direction, does not "
     "hold when one is separated against it, and is undecided otherwise (with the smallest "
-    "difference the run could have detected: 80 % power at 5 %). A level where every row and "
-    "the oracle kept the cap in every episode of its first block is saturated and decides "
-    "nothing (the kernel rows, extra rows, do not keep a level open). Pooled: the ladder's "
-    "levels together, each (level, episode) one pair."
+    "difference the run could have detected: 80 % power at 5 % within the family). A level "
+    "where every linear row and the oracle kept the cap in every episode of its first block "
+    "is saturated and decides nothing (the kernel rows, extra rows, do not keep a level "
+    "open). Pooled: the ladder's levels together, saturated ones included (their episodes "
+    "differ by nothing), each (level, episode) one pair of hits."
 )
 """The rule, as ``table.md`` states it before the numbers."""
 
@@ -113,10 +115,10 @@ class StudyConfig:
             where rows differ (not saturated).
         block: episodes per block: every row of a level plays each block.
         max_episodes: the most episodes of a level.
-        budget: episodes per row over every level together, for the blocks beyond the
-            floor: the first block of each level and ``episodes`` at each level where rows
-            differ are played whatever the budget; more blocks are handed out while it
-            lasts, round robin, up to ``max_episodes``.
+        budget: episodes per row over every level together, first blocks and floors
+            included: the first block of each level and ``episodes`` at each level where
+            rows differ are played even past it; more blocks are handed out, round robin, up
+            to ``max_episodes``, while the total stays within it.
         kernel_episodes: the kernel rows (extra rows) play at most this many per level.
         cap: hits per episode at most.
         sweep_lams: λ points of the sweep (linear rows).
@@ -338,9 +340,16 @@ def findings(
         holds = False  # the paper's best is separated below ours
     else:
         holds = None
+    equal = [r for r in orders if r != best and mean[r] == mean[best]]
     text = (
-        f"Our best order is {row_label(best)} ({mean[best]:.2f} hits); the paper's is "
-        f"{row_label(paper_best)}."
+        f"Our best order is {row_label(best)} ({mean[best]:.2f} hits"
+        + (
+            f"; as many as {', '.join(map(row_label, equal))}, the tie broken by the lower "
+            "held-out error"
+            if equal
+            else ""
+        )
+        + f"); the paper's is {row_label(paper_best)}."
     )
     if tied:
         text += (
@@ -466,7 +475,8 @@ def findings(
             "holds": verdict,
             "comparisons": [c.to_dict() for c in vs_single],
             "text": f"{len(beat)} of the six orders beat the single model ({mean['single']:.2f} "
-            f"hits) by the paired tests, {len(worse)} are beaten by it, {higher} have a higher "
+            f"hits) by the paired tests, {len(worse)} {'is' if len(worse) == 1 else 'are'} "
+            f"beaten by it, {higher} {'has' if higher == 1 else 'have'} a higher "
             f'mean. The paper: "all but two" ({PAPER_BEAT_SINGLE}) work significantly better; '
             f"{paper_higher} of its six have a higher mean."
             + ("" if verdict is not None else _detect_text([c for c in vs_single if not _sep(c)])),
@@ -507,7 +517,7 @@ def ladder_verdicts(
             else:
                 out[fid] = "; ".join(f"{lv}: {word[v[lv]]}" for lv in live) + tail
         elif all(x is None for x in vals):
-            out[fid] = "undecided at every rung" + tail
+            out[fid] = "undecided at every rung that is not saturated" + tail
         else:
             out[fid] = "; ".join(f"{lv}: {word[v[lv]]}" for lv in live) + tail
     return out
@@ -562,8 +572,8 @@ def allocate(
     """Spend the episodes of a study in blocks where they decide.
 
     ``play_block(level, first, n)`` plays episodes first … first + n − 1 of ``level`` for
-    every row and returns whether every row and the oracle kept the cap in every episode
-    of it.  The first block of every level is played; a level whose first block saturated
+    every row and returns whether every linear row and the oracle kept the cap in every
+    episode of it.  The first block of every level is played; a level whose first block saturated
     gets no more.  Every other level then gets blocks, round robin, until each has
     ``cfg.episodes``; then, while the budget (``cfg.budget`` episodes per row over every
     level) lasts, more blocks round robin, up to ``cfg.max_episodes`` per level.
@@ -931,12 +941,19 @@ def _report(
     }
 
 
-def _cell_text(c: dict[str, Any] | None) -> str:
+def _cell_text(c: dict[str, Any] | None, episodes: int | None = None) -> str:
+    """``mean [lo, hi] · miss rate``, with ``(n ep.)`` where the row played fewer episodes
+    than the level's ``episodes``."""
     if c is None:
         return ""
     lo, hi = c["ci95"]
     rate = c.get("miss_rate")
-    return f"{c['mean']:.2f} [{lo:.1f}, {hi:.1f}]" + (f" · {rate:.3f}" if rate is not None else "")
+    fewer = episodes is not None and c.get("episodes", episodes) != episodes
+    return (
+        f"{c['mean']:.2f} [{lo:.1f}, {hi:.1f}]"
+        + (f" · {rate:.3f}" if rate is not None else "")
+        + (f" ({c['episodes']} ep.)" if fewer else "")
+    )
 
 
 _WORD = {True: "holds", False: "does not hold", None: "undecided"}
@@ -986,7 +1003,9 @@ def table_markdown(rep: dict[str, Any]) -> str:
         own = r["model"] == primary
         lines.append(
             f"| {label} | "
-            + " | ".join(_cell_text(r["levels"].get(lv)) for lv in levels)
+            + " | ".join(
+                _cell_text(r["levels"].get(lv), rep["episodes_per_level"].get(lv)) for lv in levels
+            )
             + f" | {'' if ps is None or not own else f'{ps[0]:.2f} ± {ps[1]:.2f}'}"
             + f" | {'' if pr is None or not own else f'{pr[0]:.2f} ± {pr[1]:.2f}'}"
             + f" | {'' if lam is None else f'{lam:g}'} |"
@@ -1012,7 +1031,7 @@ def table_markdown(rep: dict[str, Any]) -> str:
         "",
         "## Mean ranks",
         "",
-        f"Friedman test over the {pooled['blocks']} (level, episode) blocks of the ladder "
+        f"Friedman test over the {pooled['blocks']} (level, episode) pairs of the ladder "
         f"({', '.join(pooled['levels'])}), the oracle and the {primary} rows: p "
         f"{fr['p_value']:.3g}. Mean ranks (1 = most hits): "
         + ", ".join(f"{k} {v:.2f}" for k, v in ranks)
@@ -1037,8 +1056,8 @@ def table_markdown(rep: dict[str, Any]) -> str:
         lines += ["", f"### At {lv} ({pl['episodes']} episodes)", ""]
         if pl["saturated"]:
             lines.append(
-                "Saturated: every row and the oracle kept the cap in every episode of the first "
-                "block; nothing here tells rows apart."
+                "Saturated: every linear row and the oracle kept the cap in every episode of "
+                "the first block; nothing here tells those rows apart."
             )
             continue
         for f in pl["findings"]:

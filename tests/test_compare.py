@@ -130,3 +130,56 @@ def test_bad_input_is_one_line(tmp_path: Path, laws: tuple[Path, Path]) -> None:
     bad.write_text("{not json")
     r = CliRunner().invoke(cli, ["compare", str(bad), str(a)])
     assert r.exit_code == 1 and "bad.json" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def _saved(tmp: Path, name: str, **changes: object) -> Path:
+    """A hand-written eval --json result (no simulation)."""
+    d = {"controller": name, "seed": 0, "level": "harsh", "cap": 30,
+         "preset_sha256": "ab" * 32, "hits": [30, 12, 30, 5, 22, 30, 8, 30, 17, 1]}  # fmt: skip
+    d.update(changes)
+    p = tmp / f"{name}.json"
+    p.write_text(json.dumps(d))
+    return p
+
+
+def test_two_saved_results_compare_without_simulation(tmp_path: Path) -> None:
+    from cli.main import cli
+
+    a = _saved(tmp_path, "a")
+    b = _saved(tmp_path, "b", hits=[30, 10, 25, 5, 12, 30, 3, 28, 17, 2])
+    r = CliRunner().invoke(cli, ["compare", str(a), str(b), "--json"])
+    assert r.exit_code == 0, r.output
+    (pair,) = json.loads(r.output)["pairs"]
+    assert pair["a"] == "a" and pair["difference"] == pytest.approx((185 - 162) / 10)  # sums
+    r = CliRunner().invoke(cli, ["compare", str(a), str(a)])  # the same file twice: two rows
+    assert r.exit_code == 0 and "a vs a (2): +0.00 hits" in r.output
+
+
+@pytest.mark.parametrize(
+    ("option", "named"),
+    [(("--level", "rough"), "--level rough"), (("--seed", "3"), "--seed 3"),
+     (("--episodes", "4"), "--episodes 4"), (("--cap", "20"), "--cap 20")],
+)  # fmt: skip
+def test_options_that_contradict_saved_results_are_refused(
+    tmp_path: Path, option: tuple[str, str], named: str
+) -> None:
+    from cli.main import cli
+
+    a, b = _saved(tmp_path, "a"), _saved(tmp_path, "b")
+    r = CliRunner().invoke(cli, ["compare", str(a), str(b), *option])
+    assert r.exit_code == 1 and named in r.output and len(r.output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [({"hits": [31, 2]}, "episode 0 has 31 hits"), ({"hits": [-1]}, "episode 0 has -1"),
+     ({"hits": []}, "non-empty"), ({"hits": [True, 3]}, "whole numbers"),
+     ({"seed": "x"}, "not a whole number"), ({"preset_sha256": ""}, "preset_sha256")],
+)  # fmt: skip
+def test_bad_saved_results_are_one_line(tmp_path: Path, change: dict, named: str) -> None:
+    from cli.main import cli
+
+    bad = _saved(tmp_path, "bad", **change)
+    r = CliRunner().invoke(cli, ["compare", str(bad), str(_saved(tmp_path, "good"))])
+    assert r.exit_code == 1 and named in r.output and "bad.json" in r.output
+    assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
