@@ -102,6 +102,13 @@ def _no_survivors(procs: dict[int, int], timeout: float = 10.0) -> None:
     assert _alive(procs) == [], f"orphans left: {_alive(procs)} of {sorted(procs)}"
 
 
+def _as_a_foreground_job() -> None:
+    """In the child: SIGINT at its default, as for a command typed at a terminal.  A test
+    run started as a background job of a shell without job control (``cmd &`` in a
+    script) inherits SIGINT ignored, and prioctl rightly keeps an inherited SIG_IGN."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(args: list[str], cwd: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [*PRIOCTL, *args],
@@ -110,6 +117,7 @@ def _start(args: list[str], cwd: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group: killpg is a terminal's Ctrl-C
+        preexec_fn=_as_a_foreground_job,
     )
 
 
