@@ -178,12 +178,12 @@ def clip_in_place(tau, limit):
 
 
 @_JIT
-def _dmp_rhs(s, x, xd, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, out_acc):
-    """ẍ of the goal-velocity DMP at phase time s (see ``prioctl.dmp``), into out_acc."""
+def _dmp_forcing(s, alpha_z, negw, cen, weff, shift, lp, out):
+    """The forcing term τ² A f(z) (its ``num z / den``) at phase time s, into out (n,);
+    lp (n_basis,) is scratch.  It depends on the phase only, not on the state."""
     z = np.exp(-alpha_z * s)
     nb = cen.shape[0]
-    n = x.shape[0]
-    lp = np.empty(nb)
+    n = out.shape[0]
     top = -np.inf
     for i in range(nb):
         dz = z - cen[i]
@@ -196,14 +196,27 @@ def _dmp_rhs(s, x, xd, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, out_acc)
     for i in range(nb):
         lp[i] = np.exp(lp[i] - top)
         den += lp[i] * weff[i, n]
-    om = 1.0 - z
     for d in range(n):
         num = 0.0
         for i in range(nb):
             num += lp[i] * weff[i, d]
-        out_acc[d] = (
-            om * (c1[d] + (s - 1.0) * c2[d]) - om * (kk * x[d] + dd * xd[d]) + num * z / den
-        )
+        out[d] = num * z / den
+
+
+@_JIT
+def _dmp_accel(s, x, xd, alpha_z, c1, c2, kk, dd, forcing, out_acc):
+    """ẍ of the goal-velocity DMP at phase time s given its forcing term there."""
+    om = 1.0 - np.exp(-alpha_z * s)
+    for d in range(x.shape[0]):
+        out_acc[d] = om * (c1[d] + (s - 1.0) * c2[d]) - om * (kk * x[d] + dd * xd[d]) + forcing[d]
+
+
+@_JIT
+def _dmp_rhs(s, x, xd, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, out_acc):
+    """ẍ of the goal-velocity DMP at phase time s (see ``prioctl.dmp``), into out_acc."""
+    f = np.empty(x.shape[0])
+    _dmp_forcing(s, alpha_z, negw, cen, weff, shift, np.empty(cen.shape[0]), f)
+    _dmp_accel(s, x, xd, alpha_z, c1, c2, kk, dd, f, out_acc)
 
 
 @_JIT
@@ -212,43 +225,50 @@ def dmp_rk4_steps(
 ):
     """``nsub`` classic RK4 steps of size h of Y' = [ẋ; ẍ(s, x, ẋ)], phase time advancing
     at ds/dt = τ; y, k1 are (2, n) [x; ẋ] and its derivative at the start.  Returns the end s.
-    The same arithmetic as ``DMPRunner`` with NumPy (tests hold them equal)."""
+    The same arithmetic as ``DMPRunner`` with NumPy (tests hold them equal).  The forcing
+    term depends on the phase only: it is evaluated once at each substep's midpoint (for
+    k₂ and k₃) and once at its end (for k₄ and the next k₁).  y_out, k_out may be y, k1.
+    """
     n = y.shape[1]
-    x = y[0].copy()
-    v = y[1].copy()
-    kx1 = k1[0].copy()
-    kv1 = k1[1].copy()
-    xt = np.empty(n)
-    vt = np.empty(n)
-    kv2 = np.empty(n)
-    kv3 = np.empty(n)
-    kv4 = np.empty(n)
+    nb = cen.shape[0]
+    w = np.empty(14 * n + nb)  # one scratch allocation
+    x, v, kx1, kv1 = w[0:n], w[n : 2 * n], w[2 * n : 3 * n], w[3 * n : 4 * n]
+    xt, vt, kv2, kv3 = w[4 * n : 5 * n], w[5 * n : 6 * n], w[6 * n : 7 * n], w[7 * n : 8 * n]
+    kv4, fm, fe, kx2 = w[8 * n : 9 * n], w[9 * n : 10 * n], w[10 * n : 11 * n], w[11 * n : 12 * n]
+    kx3, kx4, lp = w[12 * n : 13 * n], w[13 * n : 14 * n], w[14 * n :]
+    for d in range(n):
+        x[d] = y[0, d]
+        v[d] = y[1, d]
+        kx1[d] = k1[0, d]
+        kv1[d] = k1[1, d]
     s = s0
     for _ in range(nsub):
         sm = s + 0.5 * tau * h
         se = s + tau * h
+        _dmp_forcing(sm, alpha_z, negw, cen, weff, shift, lp, fm)
+        _dmp_forcing(se, alpha_z, negw, cen, weff, shift, lp, fe)
         for d in range(n):
             xt[d] = x[d] + 0.5 * h * kx1[d]
             vt[d] = v[d] + 0.5 * h * kv1[d]
-        kx2 = vt.copy()
-        _dmp_rhs(sm, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv2)
+            kx2[d] = vt[d]
+        _dmp_accel(sm, xt, vt, alpha_z, c1, c2, kk, dd, fm, kv2)
         for d in range(n):
             xt[d] = x[d] + 0.5 * h * kx2[d]
             vt[d] = v[d] + 0.5 * h * kv2[d]
-        kx3 = vt.copy()
-        _dmp_rhs(sm, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv3)
+            kx3[d] = vt[d]
+        _dmp_accel(sm, xt, vt, alpha_z, c1, c2, kk, dd, fm, kv3)
         for d in range(n):
             xt[d] = x[d] + h * kx3[d]
             vt[d] = v[d] + h * kv3[d]
-        kx4 = vt.copy()
-        _dmp_rhs(se, xt, vt, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv4)
+            kx4[d] = vt[d]
+        _dmp_accel(se, xt, vt, alpha_z, c1, c2, kk, dd, fe, kv4)
         for d in range(n):
             x[d] = x[d] + (h / 6.0) * (kx1[d] + 2.0 * (kx2[d] + kx3[d]) + kx4[d])
             v[d] = v[d] + (h / 6.0) * (kv1[d] + 2.0 * (kv2[d] + kv3[d]) + kv4[d])
         s = se
         for d in range(n):
             kx1[d] = v[d]
-        _dmp_rhs(s, x, v, alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, kv1)
+        _dmp_accel(s, x, v, alpha_z, c1, c2, kk, dd, fe, kv1)
     for d in range(n):
         y_out[0, d] = x[d]
         y_out[1, d] = v[d]
@@ -462,3 +482,143 @@ def loop_clip(tau, buf, ctrl):
         tau[i] = t
         ctrl[int(buf[idx + i])] = t
     return clipped
+
+
+# -- the ball's Kalman filter (prioctl.kalman) --------------------------------------------------
+
+
+@_JIT
+def kalman_update(x, p2, z, dt, r2, qa, g, gate2):
+    """One predict + update of the ballistic filter with P = P₂ ⊗ I₃, in place.
+
+    x (6,) [p; v], p2 (2, 2), z (3,) the observed position, dt the time since the last
+    update [s], r2 = σ², qa the white-acceleration density squared, g gravity, gate2 the
+    squared Mahalanobis gate.  Returns True when the innovation is outside the gate (then
+    x and p2 hold the prediction only and the caller restarts the filter).
+    """
+    # predict: x ← F x − g (½ dt², dt) e_z,  P₂ ← F₂ P₂ F₂ᵀ + Q₂
+    for i in range(3):
+        x[i] = x[i] + dt * x[3 + i]
+    x[2] -= 0.5 * g * dt * dt
+    x[5] -= g * dt
+    a00 = p2[0, 0] + dt * p2[1, 0]
+    a01 = p2[0, 1] + dt * p2[1, 1]
+    a10 = p2[1, 0]
+    a11 = p2[1, 1]
+    p2[0, 0] = a00 + dt * a01 + qa * (dt * dt * dt / 3.0)
+    p2[0, 1] = a01 + qa * (dt * dt / 2.0)
+    p2[1, 0] = a10 + dt * a11 + qa * (dt * dt / 2.0)
+    p2[1, 1] = a11 + qa * dt
+    # update: S = s I₃, K = (P₂[:, 0] / s) ⊗ I₃
+    s = p2[0, 0] + r2
+    e0 = z[0] - x[0]
+    e1 = z[1] - x[1]
+    e2 = z[2] - x[2]
+    if (e0 * e0 + e1 * e1 + e2 * e2) / s > gate2:
+        return True
+    k0 = p2[0, 0] / s
+    k1 = p2[1, 0] / s
+    x[0] += k0 * e0
+    x[1] += k0 * e1
+    x[2] += k0 * e2
+    x[3] += k1 * e0
+    x[4] += k1 * e1
+    x[5] += k1 * e2
+    b00, b01 = p2[0, 0], p2[0, 1]
+    p2[0, 0] = b00 - k0 * b00
+    p2[0, 1] = b01 - k0 * b01
+    p2[1, 0] = p2[1, 0] - k1 * b00
+    p2[1, 1] = p2[1, 1] - k1 * b01
+    return False
+
+
+# -- the DMP's goal change (prioctl.dmp.DMPRunner.set_goal) --------------------------------------
+
+
+@_JIT
+def dmp_set_goal(
+    weights, amp_ref, y0, g, gd, tau, alpha_g, beta_g, y, s, alpha_z, negw, cen, shift,
+    weff, c1, c2, amp, k,
+):  # fmt: skip
+    """The coefficients of Y' = M Y + B after a goal change, and Y' at the current state.
+
+    Writes the amplitude A = (g − y₀)/a_ref (1 where a_ref = 0), weff = [τ² A w, 1]
+    (n_basis, n + 1), c1 = k g + d ġ, c2 = (k/τ) ġ and k = [ẋ; ẍ(s, x, ẋ)] (2, n), with
+    k = τ² α_g β_g and d = τ α_g, which it returns — the arithmetic of ``DMPRunner.set_goal``.
+    """
+    n = g.shape[0]
+    nb = weights.shape[0]
+    t2 = tau * tau
+    kk = t2 * alpha_g * beta_g
+    dd = tau * alpha_g
+    for d in range(n):
+        if amp_ref[d] != 0.0:
+            amp[d] = (g[d] - y0[d]) / amp_ref[d]
+        else:
+            amp[d] = 1.0
+        c1[d] = kk * g[d] + dd * gd[d]
+        c2[d] = (kk / tau) * gd[d]
+    for i in range(nb):
+        for d in range(n):
+            weff[i, d] = weights[i, d] * (t2 * amp[d])
+        weff[i, n] = 1.0
+    for d in range(n):
+        k[0, d] = y[1, d]
+    _dmp_rhs(s, y[0], y[1], alpha_z, negw, cen, weff, c1, c2, kk, dd, shift, k[1])
+    return kk, dd
+
+
+# -- one ball-bouncing episode's tick (prioctl.sim.bouncing, the fast path) --------------------
+
+
+@_JIT
+def tick_desired(buf, y, kdmp, kp, kd, xdd, index, v, q, qd):
+    """ẍ = ẍ_dmp + K_P (x_dmp − x) + K_D (ẋ_dmp − ẋ) at the task rows of a loop buffer
+    (``DMPRunner.desired_acceleration``'s arithmetic), into ``xdd`` (M,); and a law's
+    stacked input v = [ẍ[index]; q̇; q; 1] (``PrioritizedLaw.control_vector``'s, ẍ in the
+    law's order of the primitives)."""
+    m, nv, _, _, _, _, _, w, _ = loop_offsets(buf)
+    for i in range(m):
+        xdd[i] = kdmp[1, i] + kp[i] * (y[0, i] - buf[w + i]) + kd[i] * (y[1, i] - buf[w + m + i])
+    n = index.shape[0]
+    if n == 0:
+        return
+    for i in range(n):
+        v[i] = xdd[index[i]]
+    for j in range(nv):
+        v[n + j] = qd[j]
+        v[n + nv + j] = q[j]
+    v[n + 2 * nv] = 1.0
+
+
+@_JIT
+def tick_check(buf, u, xdd, lo, hi, sq):
+    """The command guard and the closed-loop task error of one tick.
+
+    Returns False when u is not within [lo, hi] on every joint (NaN included: the test of
+    ``PrioritizedLaw.in_range``), and then adds nothing; else adds (J u + J̇q̇ − ẍ)² to
+    ``sq[0]`` and ẍ² to ``sq[1]`` per task component (M,).
+    """
+    m, nv, _, _, _, _, _, w, _ = loop_offsets(buf)
+    for j in range(nv):
+        if not (u[j] >= lo[j] and u[j] <= hi[j]):
+            return False
+    jac = w + 3 * m
+    for i in range(m):
+        s = 0.0
+        for j in range(nv):
+            s += buf[jac + i * nv + j] * u[j]
+        e = s + buf[w + 2 * m + i] - xdd[i]
+        sq[0, i] += e * e
+        sq[1, i] += xdd[i] * xdd[i]
+    return True
+
+
+@_JIT
+def tick_send(buf, u, xdd, lo, hi, sq, tau, ctrl):
+    """:func:`tick_check`, then the computed torque τ clipped in place and written to
+    ``ctrl`` (:func:`loop_clip`).  Returns -1 when the guard refused u (nothing written),
+    1 when τ was clipped, 0 when not."""
+    if not tick_check(buf, u, xdd, lo, hi, sq):
+        return -1
+    return 1 if loop_clip(tau, buf, ctrl) else 0

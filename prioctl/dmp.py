@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -62,8 +62,25 @@ def _positive(name: str, owner: str, value: float) -> float:
     return v
 
 
+_RK4: Any = None  # prioctl._kernels.dmp_rk4_steps, imported on first use (numba)
+
+
+def _load_rk4() -> Any:
+    """``prioctl._kernels.dmp_rk4_steps``, imported once (the first step in place)."""
+    global _RK4
+    from prioctl._kernels import dmp_rk4_steps
+
+    _RK4 = dmp_rk4_steps
+    return _RK4
+
+
 def _vector(name: str, owner: str, value: ArrayLike, n: int) -> FloatArray:
     """A finite (n,) vector; scalars are broadcast."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+        arr = value.copy()  # the control loop's case
+        if np.isfinite(arr).all():
+            return arr
+        raise InvalidParameterError(name, owner, "finite", value)
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -72,7 +89,7 @@ def _vector(name: str, owner: str, value: ArrayLike, n: int) -> FloatArray:
         arr = np.full(n, float(arr))
     elif arr.shape != (n,):
         raise ShapeMismatchError(f"{name!r} of {owner}", (n,), arr.shape)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidParameterError(name, owner, "finite", value)
     return arr
 
@@ -474,8 +491,7 @@ class DMPRunner:
         "_k",
         "_kgrid",
         "_kk",
-        "_mbase",
-        "_mdelta",
+        "_mine",
         "_nsub",
         "_weff",
         "_y",
@@ -525,6 +541,9 @@ class DMPRunner:
         self._y = np.stack([self._y0, _vector("yd0", o, yd0, n)])  # (2, n_dims) [x; xd]
         self.t = 0.0  # [s]
         self.s = 0.0  # phase time -ln(z)/alpha_z [1]; 1 at the end of the movement
+        # the coefficients of Y' = M Y + B, private, rewritten in place by set_goal
+        self._weff = np.empty((self.dmp.params.n_basis, n + 1))  # [τ² A w, 1]
+        self._c1, self._c2 = np.empty(n), np.empty(n)
         self.set_goal(g, gd)
 
     def set_goal(
@@ -545,19 +564,37 @@ class DMPRunner:
                     "time_to_go", o, "given only before the phase end (s < 1)", time_to_go
                 )
             self.tau = (1.0 - self.s) / ttg
-        tau = self.tau
-        self.amplitude = self.dmp.amplitude(self._y0, self.g)  # (n_dims,)
-        kk, dd = tau * tau * p.alpha_g * p.beta_g, tau * p.alpha_g
-        w = self.dmp.weights * (tau * tau * self.amplitude)
-        self._weff = np.column_stack([w, np.ones(p.n_basis)])  # (n_basis, n_dims + 1)
-        self._c1 = kk * self.g + dd * self.gd  # (n_dims,)
-        self._c2 = (kk / tau) * self.gd  # (n_dims,)
+        from prioctl._kernels import dmp_set_goal
+
+        dmp = self.dmp
+        self.amplitude = np.empty(n)  # (n_dims,)
+        k = np.empty((2, n))  # (2, n_dims) [xd; xdd] at the current state
+        kk, dd = dmp_set_goal(
+            dmp.weights,
+            dmp.amplitude_ref,
+            self._y0,
+            self.g,
+            self.gd,
+            self.tau,
+            p.alpha_g,
+            p.beta_g,
+            self._y,
+            self.s,
+            p.alpha_z,
+            dmp.neg_widths,
+            dmp.centres,
+            dmp.needs_shift,
+            self._weff,
+            self._c1,
+            self._c2,
+            self.amplitude,
+            k,
+        )
         self._kk, self._dd = float(kk), float(dd)
-        self._mbase = np.array([[0.0, 1.0], [-kk, -dd]])
-        self._mdelta = np.array([[0.0, 0.0], [kk, dd]])
         self._d = p.alpha_z
-        m, b = self._system(np.array([self.s]))
-        self._k = m[0] @ self._y + b[0]  # (2, n_dims) [xd; xdd]
+        k.flags.writeable = False
+        self._k = k
+        self._mine = False
 
     def _system(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``Y' = M Y + B`` at phase times ``s`` (m,): M (m, 2, 2), B (m, 2, n_dims)."""
@@ -573,7 +610,8 @@ class DMPRunner:
             om[:, None] * (self._c1 + (s - 1.0)[:, None] * self._c2)
             + num[:, :-1] * (z / num[:, -1])[:, None]
         )  # + tau^2 A f(z)
-        m = self._mbase + z[:, None, None] * self._mdelta  # (m, 2, 2)
+        kk, dd = self._kk, self._dd
+        m = np.array([[0.0, 1.0], [-kk, -dd]]) + z[:, None, None] * np.array([[0.0, 0.0], [kk, dd]])
         return m, b
 
     def step(self, dt: float) -> None:
@@ -613,6 +651,40 @@ class DMPRunner:
         y.flags.writeable = False
         k.flags.writeable = False
         self._y, self._k = y, k
+        self._mine = False
+        self.t += dt
+
+    def step_in_place(self, dt: float) -> None:
+        """:meth:`step` (the same compiled arithmetic, the same numbers) writing into the
+        runner's own arrays, so views of ``x``, ``xd``, ``xdd`` taken before change: for a
+        control loop that keeps none (the fast episode path of
+        :class:`~prioctl.sim.bouncing.BouncingEpisode`), which saves two allocations a tick.
+        """
+        y, k = self._y, self._k
+        if not self._mine:  # arrays handed out by step() or set_goal(): take own copies
+            y, k = y.copy(), k.copy()
+            self._y, self._k = y, k
+            self._mine = True
+        dmp = self.dmp
+        self.s = (_RK4 or _load_rk4())(
+            y,
+            k,
+            self.s,
+            self.tau,
+            dt / self._nsub,
+            self._nsub,
+            self._d,
+            dmp.neg_widths,
+            dmp.centres,
+            self._weff,
+            self._c1,
+            self._c2,
+            self._kk,
+            self._dd,
+            dmp.needs_shift,
+            y,
+            k,
+        )
         self.t += dt
 
     def step_numpy(self, dt: float) -> None:
@@ -632,6 +704,7 @@ class DMPRunner:
         y.flags.writeable = False
         k1.flags.writeable = False
         self._y, self._k = y, k1
+        self._mine = False
         self.s = float(s[-1])
         self.t += dt
 

@@ -5,6 +5,16 @@ neglected, as in the paper's Sect. IV-B).  Observations are positions with isotr
 Gaussian noise (the paper used stereo vision).  A bounce is not in the model: when an
 observation falls outside the gate (Mahalanobis distance of the innovation), the filter
 restarts from the last observations.
+
+The covariance keeps the structure P = P₂ ⊗ I₃ (one 2 × 2 position–velocity block shared by
+the three axes): the first P is of that form, and F = F₂ ⊗ I₃, Q = Q₂ ⊗ I₃, H = [I₃ 0] and
+R = σ² I₃ preserve it.  So the innovation covariance S = (P₂[0,0] + σ²) I₃ is a scalar
+times the identity and the update needs no matrix inverse: with s = P₂[0,0] + σ²,
+
+    K = (P₂[:, 0] / s) ⊗ I₃,  d² = ‖z − p̂‖² / s,  P₂ ← P₂ − P₂[:, 0] P₂[0, :] / s,
+
+the textbook filter's numbers to rounding (``tests/test_kalman.py`` holds them equal to
+1e-12).  The update runs in one compiled call (``prioctl._kernels.kalman_update``).
 """
 
 from __future__ import annotations
@@ -50,13 +60,12 @@ class BallKalmanFilter:
         self.accel_noise = float(accel_noise)
         self.gate = float(gate)
         self.g = float(gravity)
-        self._cache: tuple[float, FloatArray, FloatArray] | None = None
         self.reset()
 
     def reset(self) -> None:
         """Forget everything (the next two observations start the filter)."""
         self.x: FloatArray | None = None  # (6,)
-        self.P: FloatArray | None = None  # (6, 6)
+        self.P2: FloatArray | None = None  # (2, 2): P = P2 ⊗ I3
         self.t: float | None = None
         self._first: tuple[float, FloatArray] | None = None
         self.restarts = 0
@@ -66,25 +75,13 @@ class BallKalmanFilter:
     def ready(self) -> bool:
         return self.x is not None
 
-    def _model(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """Transition F and process noise Q for a step dt (cached: the camera rate is fixed)."""
-        if self._cache is not None and self._cache[0] == dt:
-            return self._cache[1], self._cache[2]
-        f: FloatArray = np.eye(6)
-        f[:3, 3:] = dt * np.eye(3)
-        q = self.accel_noise**2
-        qb = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]) * q
-        big_q: FloatArray = np.asarray(np.kron(qb, np.eye(3)), dtype=np.float64)
-        self._cache = (dt, f, big_q)
-        return f, big_q
-
-    def _predict(self, dt: float) -> None:
-        assert self.x is not None and self.P is not None
-        f, big_q = self._model(dt)
-        self.x = f @ self.x
-        self.x[2] -= 0.5 * self.g * dt * dt
-        self.x[5] -= self.g * dt
-        self.P = f @ self.P @ f.T + big_q
+    @property
+    def P(self) -> FloatArray | None:
+        """The state covariance (6, 6), P₂ ⊗ I₃ (None before the filter starts)."""
+        if self.P2 is None:
+            return None
+        out: FloatArray = np.asarray(np.kron(self.P2, np.eye(3)), dtype=np.float64)
+        return out
 
     def update(self, t: float, z: FloatArray) -> bool:
         """Fuse an observed position z (3,) at time t [s]; True when the filter restarted."""
@@ -101,28 +98,24 @@ class BallKalmanFilter:
             v[2] -= 0.5 * self.g * dt  # mean velocity over the gap → velocity at t
             self.x = np.concatenate([z, v])
             r2 = self.sigma**2
-            self.P = np.diag([r2] * 3 + [2 * r2 / dt**2 + (self.g * dt) ** 2 / 4] * 3)
+            self.P2 = np.diag([r2, 2 * r2 / dt**2 + (self.g * dt) ** 2 / 4])
             self.t = t
             return False
-        assert self.t is not None and self.P is not None
-        self._predict(t - self.t)
+        assert self.t is not None and self.P2 is not None
+        from prioctl._kernels import kalman_update
+
+        dt = t - self.t
         self.t = t
-        r = self.sigma**2 * np.eye(3)
-        s = self.P[:3, :3] + r
-        innov = z - self.x[:3]
-        s_inv = np.linalg.inv(s)
-        d2 = float(innov @ s_inv @ innov)
-        if d2 > self.gate**2:
-            restarts = self.restarts + 1
-            self.reset()
-            self.restarts = restarts
-            self.updates = 1
-            self._first = (t, z)
-            return True
-        k = self.P[:, :3] @ s_inv  # (6, 3)
-        self.x = self.x + k @ innov
-        self.P = self.P - k @ self.P[:3, :]  # (I − K H) P with H = [I 0]
-        return False
+        if not kalman_update(
+            self.x, self.P2, z, dt, self.sigma**2, self.accel_noise**2, self.g, self.gate**2
+        ):
+            return False
+        restarts = self.restarts + 1
+        self.reset()
+        self.restarts = restarts
+        self.updates = 1
+        self._first = (t, z)
+        return True
 
     def state(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
         """Estimated position and velocity, propagated ballistically to time t."""

@@ -116,26 +116,28 @@ class BouncingStrategy:
         dt = plane_crossing(p, v, self.plane, self.g)
         if dt is None:
             return None
-        x = np.array([p[0] + v[0] * dt, p[1] + v[1] * dt, self.plane])
-        v_in = np.array([v[0], v[1], v[2] - self.g * dt])
-        v_out = np.array(
-            [
-                (self.target[0] - x[0]) / self.flight,
-                (self.target[1] - x[1]) / self.flight,
-                self.v_up,
-            ]
-        )
-        n = v_out - v_in
-        n /= np.linalg.norm(n)
-        speed = float((v_out @ n + self.e * (v_in @ n)) / (1 + self.e))
+        # in Python floats (3-vectors: NumPy's per-call cost, not its arithmetic, dominated)
+        px, py, vx, vy = float(p[0]), float(p[1]), float(v[0]), float(v[1])
+        x0, x1 = px + vx * dt, py + vy * dt
+        vin = (vx, vy, float(v[2]) - self.g * dt)
+        tx, ty = float(self.target[0]), float(self.target[1])
+        vout = ((tx - x0) / self.flight, (ty - x1) / self.flight, self.v_up)
+        d = (vout[0] - vin[0], vout[1] - vin[1], vout[2] - vin[2])
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        n = (d[0] / norm, d[1] / norm, d[2] / norm)
+        vout_n = vout[0] * n[0] + vout[1] * n[1] + vout[2] * n[2]
+        vin_n = vin[0] * n[0] + vin[1] * n[1] + vin[2] * n[2]
+        speed = (vout_n + self.e * vin_n) / (1 + self.e)
+        intercept = np.array([x0, x1, self.plane])
+        v_out = np.array(vout)
         return HitPlan(
             t_hit=t + dt,
-            intercept=x,
-            v_in=v_in,
+            intercept=intercept,
+            v_in=np.array(vin),
             v_out=v_out,
-            normal=n,
+            normal=np.array(n),
             racket_speed=speed,
-            apex=apex_of(x, v_out, self.g),
+            apex=apex_of(intercept, v_out, self.g),
         )
 
     def after_hit(self, plan: HitPlan) -> tuple[FloatArray, FloatArray]:

@@ -1,6 +1,10 @@
-"""Shared fixtures: the default preset and its robot are loaded once per test session."""
+"""Shared fixtures, made once per test session: the default preset and its robot, the default
+recording and the single model fitted on it (read-only: a test that changes a file copies it
+first)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +28,25 @@ def preset() -> Preset:
 @pytest.fixture(scope="session")
 def robot(preset: Preset) -> Robot:
     return preset.robot()
+
+
+@pytest.fixture(scope="session")
+def default_demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``prioctl record``'s default recording (seed 0), the one ``reproduce`` starts from."""
+    from prioctl.recorder import record
+
+    return record(tmp_path_factory.mktemp("default") / "demos.h5", seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def default_single(default_demos: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The single model (Table I's last row) fitted on :func:`default_demos` with the
+    defaults, saved."""
+    from prioctl.laws.fit import fit_law
+
+    return fit_law(default_demos, single=True).save(
+        tmp_path_factory.mktemp("default_single") / "single.h5"
+    )
 
 
 def random_states(robot: Robot, n: int, seed: int, *, margin: float = 0.0):

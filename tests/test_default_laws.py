@@ -11,17 +11,17 @@ from typing import Any
 import pytest
 
 from prioctl.evaluation import evaluate
+from prioctl.io.laws import load_law
 from prioctl.laws.fit import fit_law
-from prioctl.recorder import record
 
 ORDERS = [",".join(p) for p in itertools.permutations(("hit", "move", "orient"))]
 EPISODES, CAP, SEED = 10, 100, 0
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    demos = record(tmp_path_factory.mktemp("defaults") / "demos.h5", seed=0, progress=False)
-    single = fit_law(demos, single=True)
+def study(default_demos: Path, default_single: Path) -> dict[str, Any]:
+    demos = default_demos
+    single = load_law(default_single)
     oracle = evaluate(oracle=True, episodes=EPISODES, cap=CAP, seed=SEED, jobs=2)
     return {"demos": demos, "single": single, "oracle": oracle}
 

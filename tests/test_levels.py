@@ -74,7 +74,7 @@ def test_a_harder_level_makes_the_oracle_score_no_more(preset: Preset) -> None:
 
 
 def test_the_hardest_level_takes_the_oracle_below_half_the_cap(preset: Preset) -> None:
-    res = evaluate(oracle=True, episodes=4, seed=0, cap=60, level=preset.evaluation.ladder[-1])
+    res = evaluate(oracle=True, episodes=8, seed=0, cap=60, level=preset.evaluation.ladder[-1])
     assert res.mean < 30, res.hits
 
 

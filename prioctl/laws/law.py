@@ -351,6 +351,8 @@ class PrioritizedLaw:
         self._kernel_batch = kernel_levels
         self._v = np.empty(dim)
         self._v[-1] = 1.0
+        self._one = np.ones(1)
+        self._shape_m, self._shape_nv = (self._m,), (self.nv,)
 
     def _feature_index(self, lev: Level) -> NDArray[np.intp]:
         m, nv = self._m, self.nv
@@ -405,15 +407,19 @@ class PrioritizedLaw:
     def control_vector(self, q: FloatArray, qd: FloatArray, xdd: FloatArray) -> FloatArray:
         """:meth:`control` with every primitive's ẍ stacked in ``self.primitives`` order
         (the fast path for a control loop that already holds them stacked)."""
-        m, nv = self._m, self.nv
-        if np.shape(xdd) != (m,) or np.shape(q) != (nv,) or np.shape(qd) != (nv,):
-            raise ShapeMismatchError(
-                "xdd, q, qd", ((m,), (nv,), (nv,)), (np.shape(xdd), np.shape(q), np.shape(qd))
-            )
-        v = self._v.copy()
-        v[:m] = xdd
-        v[m : m + nv] = qd
-        v[m + nv : m + 2 * nv] = q
+        try:  # arrays of the right shapes: the control loop's case, checked cheaply
+            ok = xdd.shape == self._shape_m and q.shape == self._shape_nv == qd.shape
+        except AttributeError:
+            ok = False
+        if not ok:
+            xdd, q, qd = np.asarray(xdd, float), np.asarray(q, float), np.asarray(qd, float)
+            if xdd.shape != self._shape_m or q.shape != self._shape_nv or qd.shape != q.shape:
+                raise ShapeMismatchError(
+                    "xdd, q, qd",
+                    (self._shape_m, self._shape_nv, self._shape_nv),
+                    (xdd.shape, q.shape, qd.shape),
+                )
+        v = np.concatenate((xdd, qd, q, self._one))  # [ẍ; q̇; q; 1]
         u: FloatArray = v @ self._theta
         for plan in self._plans:
             u += plan.offset(v)

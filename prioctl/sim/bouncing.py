@@ -28,6 +28,7 @@ add, with their own streams so that episode k of a level is the same for every c
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -154,6 +155,10 @@ class BouncingEpisode:
         target = np.array([self.home_pos[0], self.home_pos[1], plane + self.ev.apex_height])
         self.strategy = BouncingStrategy(plane, target, restitution=self.ev.restitution)
         self._rows = {p.name: (p, sl) for p, sl in zip(self.prims, self.stack.slices, strict=True)}
+        comps = [c for p in self.prims for c in p.spec.task.components]
+        from prioctl.tasks import COMPONENTS  # the order of [racket position; normal]
+
+        self._goal_index = np.array([COMPONENTS.index(c) for c in comps], dtype=np.intp)
 
     def _racket_half_thickness(self) -> float:
         m = self.sim.model
@@ -169,27 +174,17 @@ class BouncingEpisode:
 
     # -- goals --------------------------------------------------------------------------------
     def _goals(self, plan: HitPlan) -> tuple[FloatArray, FloatArray]:
-        """Goal and goal velocity of every primitive's components (stacked) for a hit."""
-        n, vr = plan.normal, plan.racket_velocity
-        racket = plan.intercept - self.contact_offset * n  # racket centre at the hit
-        values = {
-            "pos_x": racket[0],
-            "pos_y": racket[1],
-            "pos_z": racket[2],
-            "normal_x": n[0],
-            "normal_y": n[1],
-            "normal_z": n[2],
-        }
-        rates = {
-            "pos_x": vr[0],
-            "pos_y": vr[1],
-            "pos_z": vr[2],
-            "normal_x": 0.0,
-            "normal_y": 0.0,
-            "normal_z": 0.0,
-        }
-        comps = [c for p in self.prims for c in p.spec.task.components]
-        return np.array([values[c] for c in comps]), np.array([rates[c] for c in comps])
+        """Goal and goal velocity of every primitive's components (stacked) for a hit: the
+        racket centre's position and velocity for ``pos_*``, the normal (at rest) for
+        ``normal_*``."""
+        n0, n1, n2 = plan.normal.tolist()
+        i0, i1, i2 = plan.intercept.tolist()
+        c, v = self.contact_offset, plan.racket_speed
+        # the racket centre at the hit (intercept − c n), the normal; their rates
+        values = np.array((i0 - c * n0, i1 - c * n1, i2 - c * n2, n0, n1, n2))
+        rates = np.array((v * n0, v * n1, v * n2, 0.0, 0.0, 0.0))
+        index = self._goal_index
+        return values[index], rates[index]
 
     def _start(self, st: TaskState, plan: HitPlan | None, t: float) -> DMPRunner:
         """All primitives' DMPs (one runner) from the racket's state towards the plan."""
@@ -197,6 +192,23 @@ class BouncingEpisode:
             return self.dmp.start(st.x, self.home, 0.0, duration=1.0, yd0=st.xd)
         g, gd = self._goals(plan)
         return self.dmp.start(st.x, g, gd, duration=max(plan.t_hit - t, 0.05), yd0=st.xd)
+
+    def _fast_tick(self, controller: Controller) -> _FastTick | None:
+        """The fast path's per-tick state for ``controller``, None when it does not apply."""
+        if self.sim.state_views() is None or self.robot.site_joint_views is None:
+            return None
+        if isinstance(controller, OracleController):
+            if controller.teacher.metric != "identity":
+                return None
+        elif not isinstance(controller, LawController):
+            return None
+        cache = getattr(self, "_fast_cache", None)
+        if cache is not None and cache[0] is controller:
+            out: _FastTick = cache[1]
+            return out
+        out = _FastTick(self, controller)
+        self._fast_cache = (controller, out)
+        return out
 
     # -- the episode ------------------------------------------------------------------------
     def throw(self, seed: int, episode: int) -> tuple[FloatArray, FloatArray]:
@@ -277,6 +289,7 @@ class BouncingEpisode:
         keep_trajectory: bool = False,
         level: DisturbanceLevel | None = None,
         on_tick: Callable[[float, int], object] | None = None,
+        fast: bool | None = None,
     ) -> EpisodeResult:
         """Play one episode with ``controller`` at a level of difficulty (default: the
         preset's default level).
@@ -285,6 +298,14 @@ class BouncingEpisode:
         step with the simulated time t [s] of the state now in ``self.sim`` and the hits
         so far (a renderer's frame hook).  It must not change the simulation; without it
         the episode runs exactly as before.
+
+        ``fast`` picks the per-tick path: None (default) the fast one (:class:`_FastTick`)
+        whenever it applies — a :class:`LawController`, or an :class:`OracleController` with
+        the identity metric, on a robot whose joints are contiguous in the MuJoCo state —
+        else the reference path, which calls each function on its own
+        (``evaluate_kinematics(site_kinematics())``, ``desired_acceleration``, the controller,
+        ``Simulation.step``, ``DMPRunner.step``); False forces the reference path.  The two
+        give the same hits and trajectories (``tests/test_fast_episode.py``).
         """
         sim, robot, ev, strat = self.sim, self.robot, self.ev, self.strategy
         lvl = ev.level() if level is None else level
@@ -332,13 +353,31 @@ class BouncingEpisode:
         )
         site = int(sim.model.site(self.preset.site).id) if keep_trajectory else -1
         guard = getattr(controller, "in_range", None)  # a learned law's command check
+        core = self._fast_tick(controller) if fast is not False else None
+        if fast and core is None:
+            from prioctl.errors import InvalidParameterError
+
+            raise InvalidParameterError(
+                "fast", "BouncingEpisode.run", "False or None for this controller", fast
+            )
+        if core is not None:
+            core.sq[:] = 0.0
         k = 0
         limit = (cap + 2) * (strat.flight + 0.5) + 2.0
+        # the episode's end tests, on views of the ball's state (what sim.ball_state() copies)
+        ball_p, ball_v = sim.ball_views()
+        hit_below, missed_below = strat.plane + 0.1, strat.plane - ev.miss_margin
+        target_x, target_y = float(strat.target[0]), float(strat.target[1])
+        reach, quiet = ev.workspace_radius, _QUIET + strat.flight
         t = 0.0
         while t < limit:
             t = k * dt
-            q, qd = sim.q, sim.qd
-            st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+            if core is None:
+                q, qd = sim.q, sim.qd
+                st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
+            else:
+                st = core.observe()
+                q = core.q
             if plan is not None and t >= plan.t_hit and not from_model:
                 # the hit is due: plan the next bounce from the model's outgoing ball
                 p, v = strat.after_hit(plan)
@@ -354,9 +393,9 @@ class BouncingEpisode:
                     epoch = kf.restarts
                     runner = self._start(st, plan, t)
             if lag:
-                seen.append(sim.ball_state()[0])
+                seen.append(ball_p.copy())
             if k % cam_every == 0:
-                true_p = seen[0] if lag else sim.ball_state()[0]  # what the camera saw
+                true_p = seen[0] if lag else ball_p  # what the camera saw
                 kf.update(t, true_p + noise_rng.normal(scale=sigma, size=3))
                 fresh = (
                     kf.ready and kf.updates >= _SETTLED and (not from_model or kf.restarts > epoch)
@@ -379,30 +418,37 @@ class BouncingEpisode:
                         plan = new
                         g, gd = self._goals(plan)
                         runner.set_goal(g, gd, time_to_go=plan.t_hit - t)
-            xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
-            u = controller(q, qd, xdd, st)
-            if guard is not None and not guard(u):
-                reason = "law_out_of_range"  # never sent to the robot (check_output)
-                break
-            miss = st.jacobian @ u + st.drift - xdd
-            sq_task += miss * miss
-            sq_desired += xdd * xdd
-            res = sim.step(u, q, qd)
-            clipped += res.clipped
-            runner.step(dt)
+            if core is None:
+                xdd = runner.desired_acceleration(st.x, st.xd, kp, kd)
+                u = controller(q, qd, xdd, st)
+                if guard is not None and not guard(u):
+                    reason = "law_out_of_range"  # never sent to the robot (check_output)
+                    break
+                miss = st.jacobian @ u + st.drift - xdd
+                sq_task += miss * miss
+                sq_desired += xdd * xdd
+                clipped += sim.step(u, q, qd).clipped
+                runner.step(dt)
+            else:
+                if traj is not None:
+                    q = q.copy()  # a view of the state the step overwrites
+                code = core.act(runner)
+                if code < 0:
+                    reason = "law_out_of_range"
+                    break
+                clipped += code
             k += 1
-            bp, bv = sim.ball_state()
             if traj is not None:
                 traj["t"].append(t)
                 traj["q"].append(q)
-                traj["ball"].append(bp)
+                traj["ball"].append(ball_p.copy())
                 traj["ball_est"].append(kf.state(t)[0] if kf.ready else np.full(3, np.nan))
                 traj["racket"].append(sim.data.site_xpos[site].copy())
                 traj["t_hit"].append(np.nan if plan is None else plan.t_hit)
             if on_tick is not None:
                 on_tick(k * dt, hits)
-            vz = float(bv[2])
-            if prev_vz < 0 <= vz and bp[2] < strat.plane + 0.1 and t - last_hit_t > 0.1:
+            vz = float(ball_v[2])
+            if prev_vz < 0 <= vz and ball_p[2] < hit_below and t - last_hit_t > 0.1:
                 hits += 1
                 last_hit_t = t
                 hit_times.append(t)
@@ -417,24 +463,25 @@ class BouncingEpisode:
                 self._kick(pending, lvl)
                 drawn.append(pending)
                 pending = None
-                bp, bv = sim.ball_state()
-                vz = float(bv[2])
+                vz = float(ball_v[2])
             if prev_vz > 0 >= vz and hits > 0:
-                true_apex = bp.tolist()
+                bp = ball_p.copy()
                 apex_errors.append(float(np.linalg.norm(bp - strat.target)))
                 if predicted_now is not None:
-                    predicted.append((predicted_now, true_apex))
+                    predicted.append((predicted_now, bp.tolist()))
                 predicted_now = None
             prev_vz = vz
-            if bp[2] < strat.plane - ev.miss_margin:
+            if ball_p[2] < missed_below:
                 reason = "missed"
                 break
-            if float(np.hypot(*(bp[:2] - strat.target[:2]))) > ev.workspace_radius:
+            if math.hypot(ball_p[0] - target_x, ball_p[1] - target_y) > reach:
                 reason = "out of reach"
                 break
-            if t - max(last_hit_t, 0.0) > _QUIET + strat.flight:
+            if t - max(last_hit_t, 0.0) > quiet:
                 reason = "timeout"
                 break
+        if core is not None:
+            sq_task, sq_desired = core.sq[0], core.sq[1]
         result = EpisodeResult(
             hits=hits,
             end_reason=reason,
@@ -451,6 +498,126 @@ class BouncingEpisode:
         if traj is not None:
             result.trajectory = {key: np.asarray(val) for key, val in traj.items()}
         return result
+
+
+class _FastTick:
+    """The per-tick work of :meth:`BouncingEpisode.run` on preallocated buffers (its fast path).
+
+    The same functions as the reference path, fused where they were a dozen small NumPy
+    calls: the task rows from one Pinocchio pass and one compiled kernel (the buffers of a
+    :class:`~prioctl.teacher.TeacherLoop`, equal to ``evaluate_kinematics(site_kinematics())``
+    to the bit); the DMP's desired acceleration, and the law's order of the primitives, in
+    one kernel; the law's own :meth:`~prioctl.laws.law.PrioritizedLaw.control_vector` (or
+    the teacher's compiled tick, :meth:`TeacherLoop.command`, as ``OracleController``);
+    Pinocchio's RNEA; the command guard, the task error and the clipped torque written to
+    the controls in one kernel; MuJoCo's step; the DMP step in place
+    (:meth:`~prioctl.dmp.DMPRunner.step_in_place`).  Nothing is allocated per tick.
+    ``tests/test_fast_episode.py`` holds the two paths to the same hits and trajectories.
+    """
+
+    def __init__(
+        self, episode: BouncingEpisode, controller: LawController | OracleController
+    ) -> None:
+        import mujoco
+
+        from prioctl import _kernels as kern
+        from prioctl.teacher import PrioritizedTeacher, TeacherLoop
+
+        p, sim, robot = episode.preset, episode.sim, episode.robot
+        teacher = controller.teacher if isinstance(controller, OracleController) else None
+        self.loop = loop = TeacherLoop(
+            sim,
+            episode.stack,
+            teacher if teacher is not None else PrioritizedTeacher("identity"),
+            p.q0,
+            p.kp_null,
+            p.kd_null,
+        )
+        assert loop._observe_fast is not None  # _fast_tick checked what it needs
+        self.sim = sim
+        m, nv = episode.stack.dim, robot.nv
+        self.kp, self.kd = episode.kp, episode.kd
+        self.xdd = np.zeros(m)
+        self.sq = np.zeros((2, m))  # Σ (J u + J̇q̇ − ẍ)², Σ ẍ² per component
+        self.q, self.qd = loop.q, loop.qd  # views of the simulation's state
+        if isinstance(controller, LawController):
+            law = controller.law
+            # PrioritizedLaw.control_vector's arithmetic on its own arrays: the stacked input
+            # v = [ẍ; q̇; q; 1] (filled by the kernel), u = v θ, plus each kernel plan's offset
+            self._theta, self._plans = law._theta, tuple(law._plans)
+            self.index = np.asarray(controller.index, dtype=np.int64)
+            self.lo, self.hi = law._lo, law._hi
+        else:
+            self._theta, self._plans = None, ()
+            self.index = np.zeros(0, dtype=np.int64)
+            self.lo, self.hi = np.full(nv, -np.inf), np.full(nv, np.inf)
+        self.v = np.empty(self.index.shape[0] + 2 * nv + 1)
+        self.dt = sim.control_dt
+        self.u: FloatArray = np.zeros(nv)
+        fk, jacobians, model, data, q, qd, zero, rows, args = loop._observe_fast
+        self._observe = (fk, jacobians, model, data, q, qd, zero, rows, args)
+        self._state = loop._buffers
+        self._desired = (
+            kern.tick_desired,
+            loop._buf,
+            self.kp,
+            self.kd,
+            self.xdd,
+            self.index,
+            self.v,
+        )
+        self._send = (kern.tick_send, loop._buf, self.xdd, self.lo, self.hi, self.sq)
+        self._check = kern.tick_check
+        pin = robot._pin
+        self._physics = (
+            pin.rnea,
+            robot.model,
+            robot.data,
+            sim.data.ctrl,
+            mujoco.mj_step,
+            sim.model,
+            sim.data,
+            sim.substeps,
+        )
+
+    def observe(self) -> TaskState:
+        """The task rows at the simulation's state (:meth:`TeacherLoop.observe`)."""
+        fk, jacobians, model, data, q, qd, zero, rows, args = self._observe
+        fk(model, data, q, qd, zero)
+        jacobians(model, data)
+        rows(*args)
+        self.loop._state = self._state
+        return self._state
+
+    def act(self, runner: DMPRunner) -> int:
+        """One tick from the observed state: u, the guard, computed torque, physics, the DMP
+        step.  Returns -1 when the guard refused u (nothing was sent, nothing stepped), else
+        1 when a torque was clipped, 0 when not."""
+        desired, buf, kp, kd, xdd, index, v = self._desired
+        q, qd = self.q, self.qd
+        desired(buf, runner._y, runner._k, kp, kd, xdd, index, v, q, qd)
+        if self._theta is not None:
+            u = v @ self._theta
+            for plan in self._plans:
+                u += plan.offset(v)
+        else:
+            u = self.loop.command(xdd)
+        self.u = u
+        send, buf, xdd, lo, hi, sq = self._send
+        sim = self.sim
+        if sim.delay > 0:  # the delay's queue lives in Simulation.step
+            if not self._check(buf, u, xdd, lo, hi, sq):
+                return -1
+            code = int(sim.step(u, q, qd).clipped)
+        else:
+            rnea, model, data, ctrl, step, mj_model, mj_data, substeps = self._physics
+            tau = rnea(model, data, q, qd, u)  # = Robot.inverse_dynamics, a new array
+            code = send(buf, u, xdd, lo, hi, sq, tau, ctrl)
+            if code < 0:
+                return -1
+            step(mj_model, mj_data, substeps)
+        runner.step_in_place(self.dt)
+        return int(code)
 
 
 # -- controllers ------------------------------------------------------------------------------

@@ -275,6 +275,15 @@ class Simulation:
         """Set the ball's linear velocity (3,) [m/s] (its spin is kept)."""
         self.data.qvel[self._ball_v : self._ball_v + 3] = vel
 
+    def ball_views(self) -> tuple[FloatArray, FloatArray]:
+        """Views (not copies) of the ball's position (3,) [m] and linear velocity (3,) [m/s]
+        in the MuJoCo data, which every step overwrites (:meth:`ball_state` copies)."""
+        self.ball_state()  # the same error without a ball
+        return (
+            self.data.qpos[self._ball_q : self._ball_q + 3],
+            self.data.qvel[self._ball_v : self._ball_v + 3],
+        )
+
     def ball_state(self) -> tuple[FloatArray, FloatArray]:
         """True ball position (3,) [m] and velocity (3,) [m/s]."""
         if self._ball_q < 0:
