@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import threading
+from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field, replace
@@ -407,15 +408,21 @@ class EpisodeTask:
 
 
 class _WorkerCache(threading.local):
-    """The episode machinery and controller of the last setup, per worker thread: a
-    worker with several threads never shares MuJoCo data between them."""
+    """The episode machinery of the last preset and the controllers of the last few laws,
+    per worker thread (a worker with several threads never shares MuJoCo data between
+    them).  A study alternates its rows block by block: keeping their controllers saves
+    loading and checking each law file again at every block."""
+
+    SIZE = 16  # controllers kept
 
     def __init__(self) -> None:
-        self.key: tuple[object, ...] | None = None
-        self.value: tuple[Any, Any] | None = None
+        self.preset_key: str | None = None
+        self.episode: Any = None
+        self.controllers: OrderedDict[tuple[object, ...], Any] = OrderedDict()
 
     def clear(self) -> None:
-        self.key = self.value = None
+        self.preset_key, self.episode = None, None
+        self.controllers = OrderedDict()
 
 
 _CACHE = _WorkerCache()
@@ -440,13 +447,17 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
     )
 
     key = _setup_key(task)
-    if _CACHE.key != key or _CACHE.value is None:
+    preset_key = str(key[-1])
+    if _CACHE.preset_key != preset_key or _CACHE.episode is None:
         _CACHE.clear()
         preset = load_preset_text(
             task.preset, source=task.preset_source, mjcf_text=task.mjcf, scene_text=task.scene
         )
-        ep = BouncingEpisode(preset)
-        ctrl: Any
+        _CACHE.preset_key, _CACHE.episode = preset_key, BouncingEpisode(preset)
+    ep = _CACHE.episode
+    ctrl = _CACHE.controllers.get(key)
+    if ctrl is None:
+        preset = ep.preset
         if task.controller == ORACLE:
             ctrl = OracleController(preset, ep.stack)
         elif task.controller == NULLSPACE:
@@ -464,8 +475,12 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
                 allow_robot_mismatch=task.allow_robot_mismatch,
             )
             ctrl = LawController(law, ep.stack)
-        _CACHE.key, _CACHE.value = key, (ep, ctrl)
-    return _CACHE.value
+        _CACHE.controllers[key] = ctrl
+        while len(_CACHE.controllers) > _CACHE.SIZE:
+            _CACHE.controllers.popitem(last=False)
+    else:
+        _CACHE.controllers.move_to_end(key)
+    return ep, ctrl
 
 
 _BLAS_LOCK = threading.Lock()

@@ -202,12 +202,14 @@ class BouncingEpisode:
                 return None
         elif not isinstance(controller, LawController):
             return None
-        cache = getattr(self, "_fast_cache", None)
-        if cache is not None and cache[0] is controller:
-            out: _FastTick = cache[1]
-            return out
+        cache: dict[int, tuple[Controller, _FastTick]] = self.__dict__.setdefault("_fast", {})
+        hit = cache.get(id(controller))
+        if hit is not None and hit[0] is controller:
+            return hit[1]
         out = _FastTick(self, controller)
-        self._fast_cache = (controller, out)
+        if len(cache) >= 16:  # the oldest goes (dicts keep insertion order)
+            del cache[next(iter(cache))]
+        cache[id(controller)] = (controller, out)
         return out
 
     # -- the episode ------------------------------------------------------------------------
