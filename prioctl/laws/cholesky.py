@@ -477,3 +477,85 @@ def blas_single_thread() -> Iterator[None]:
     """
     with _controller().limit(limits=1, user_api="blas"):
         yield
+
+
+# --- the linear law's ridge, Eq. (RWR) ---------------------------------------------------
+
+RCOND_MIN = 1e-10
+"""Reciprocal condition number of the normal matrix below which the SVD solves instead."""
+
+
+def normal_equations(Xw: FloatArray, Yw: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """ΦᵀWΦ (d, d) and ΦᵀWU (d, k) of Eq. (RWR) from ``Xw`` = W^½Φ (n, d), ``Yw`` = W^½U.
+
+    The parts of θ = (ΦᵀWΦ + λI)⁻¹ΦᵀWU that do not depend on λ: a sweep over λ on the same
+    weighted data assembles them once and calls :func:`ridge_from_normal` per λ.
+    """
+    A: FloatArray = Xw.T @ Xw  # one symmetric rank-n update (BLAS syrk)
+    B: FloatArray = Xw.T @ Yw
+    return A, B
+
+
+def ridge_from_normal(
+    gram: FloatArray,
+    rhs: FloatArray,
+    lam: float,
+    weighted: Callable[[], tuple[FloatArray, FloatArray]],
+    *,
+    stacklevel: int = 2,
+) -> FloatArray:
+    """θ (d, k) = (ΦᵀWΦ + λI)⁻¹ΦᵀWU, Eq. (RWR), from ``gram`` = ΦᵀWΦ and ``rhs`` = ΦᵀWU.
+
+    ``gram + λI`` (``gram`` itself is not modified) is factored by Cholesky; when it is not
+    finite, not positive definite, or its reciprocal condition number (LAPACK ``dpocon``, 1-norm)
+    is below :data:`RCOND_MIN`, or the solution is not finite, the ridge is solved instead
+    from the SVD of W^½Φ (:func:`svd_ridge`; the minimum-norm least squares for λ = 0) with
+    a :class:`NumericalWarning`.  ``weighted()`` gives (W^½Φ, W^½U) for that fallback only,
+    so a caller that shares ``gram`` over λ need not keep them.
+    """
+    from scipy.linalg import lapack
+
+    d = gram.shape[0]
+    A = gram.copy()
+    A.flat[:: d + 1] += lam
+    if np.isfinite(A).all():
+        c, info = lapack.dpotrf(A, lower=1, clean=0)
+        if info == 0:
+            anorm = float(np.abs(A).sum(axis=0).max())  # 1-norm
+            rcond, _ = lapack.dpocon(c, anorm, uplo="L")
+            if rcond >= RCOND_MIN:
+                theta, _ = lapack.dpotrs(c, rhs, lower=1)
+                if np.isfinite(theta).all():
+                    return np.asarray(theta)
+        else:
+            rcond = 0.0
+        reason = f"reciprocal condition number {rcond:.2g}" if info == 0 else "singular"
+    else:
+        reason = "overflow"
+    warnings.warn(
+        f"The {d}×{d} normal matrix ΦᵀWΦ + λI is {reason} (λ = {lam:g}); solving by SVD"
+        + (" (minimum-norm least squares)." if lam == 0 else "."),
+        NumericalWarning,
+        stacklevel=stacklevel + 1,
+    )
+    Xw, Yw = weighted()
+    return svd_ridge(Xw, Yw, lam)
+
+
+def svd_ridge(Xw: FloatArray, Yw: FloatArray, lam: float) -> FloatArray:
+    """The ridge (λ > 0) or minimum-norm (λ = 0) solution from the SVD of ``Xw``."""
+    from scipy import linalg
+
+    try:
+        Us, s, Vt = linalg.svd(Xw, full_matrices=False, lapack_driver="gesdd")
+    except linalg.LinAlgError:  # pragma: no cover - gesdd did not converge
+        Us, s, Vt = linalg.svd(Xw, full_matrices=False, lapack_driver="gesvd")
+    if lam > 0:
+        f = s / (s * s + lam)  # (r,)
+    else:
+        cutoff = max(Xw.shape) * np.finfo(np.float64).eps * (s[0] if s.size else 0.0)
+        f = np.zeros_like(s)
+        big = s > cutoff
+        f[big] = 1.0 / s[big]
+    theta: FloatArray = Vt.T @ (f[:, None] * (Us.T @ Yw))  # (d, k)
+    return theta

@@ -37,12 +37,16 @@ except ImportError:  # pragma: no cover - older scikit-learn
 
 from prioctl.errors import InvalidParameterError, PrioctlError
 from prioctl.laws.cholesky import (
+    RCOND_MIN,
     NotPositiveDefiniteError,
     NumericalWarning,
     blas_single_thread,
     check_memory,
     cho_factor_inplace,
     cho_solve_inplace,
+    normal_equations,
+    ridge_from_normal,
+    svd_ridge,
 )
 from prioctl.laws.kernels import KERNEL_NAMES, Kernel, median_bandwidth
 
@@ -50,9 +54,6 @@ FloatArray = NDArray[np.float64]
 
 REGULARIZERS: tuple[str, ...] = ("rwr", "crkr")
 """``rwr``: λW⁻¹ (Woodbury form of Eq. (RWR)); ``crkr``: λ diag(c) (cost form, Eq. (kernel))."""
-
-RCOND_MIN = 1e-10
-"""Reciprocal condition number of the normal matrix below which the SVD solves instead."""
 
 PREDICT_BLOCK_BYTES = 16 * 2**20
 """Size of the block of kernel rows formed at a time by ``predict`` [bytes]."""
@@ -568,49 +569,15 @@ def _regularization(
 
 
 def _ridge_solve(Xw: FloatArray, Yw: FloatArray, lam: float) -> FloatArray:
-    """θ (d, k) minimizing ‖Xw θ − Yw‖² + λ‖θ‖² (Xw = W^½Φ (n, d), Yw = W^½U (n, k))."""
-    d = Xw.shape[1]
-    A = Xw.T @ Xw  # ΦᵀWΦ, (d, d)
-    A.flat[:: d + 1] += lam
-    B = Xw.T @ Yw  # ΦᵀWU, (d, k)
-    if np.isfinite(A).all():
-        c, info = lapack.dpotrf(A, lower=1, clean=0)
-        if info == 0:
-            anorm = float(np.abs(A).sum(axis=0).max())  # 1-norm
-            rcond, _ = lapack.dpocon(c, anorm, uplo="L")
-            if rcond >= RCOND_MIN:
-                theta, _ = lapack.dpotrs(c, B, lower=1)
-                if np.isfinite(theta).all():
-                    return np.asarray(theta)
-        else:
-            rcond = 0.0
-        reason = f"reciprocal condition number {rcond:.2g}" if info == 0 else "singular"
-    else:
-        reason = "overflow"
-    warnings.warn(
-        f"The {d}×{d} normal matrix ΦᵀWΦ + λI is {reason} (λ = {lam:g}); solving by SVD"
-        + (" (minimum-norm least squares)." if lam == 0 else "."),
-        NumericalWarning,
-        stacklevel=3,
-    )
-    return _svd_ridge(Xw, Yw, lam)
+    """θ (d, k) minimizing ‖Xw θ − Yw‖² + λ‖θ‖² (Xw = W^½Φ (n, d), Yw = W^½U (n, k)):
+    the normal equations of Eq. (RWR) (:func:`~prioctl.laws.cholesky.normal_equations`)
+    solved by Cholesky, or by the SVD of ``Xw`` when they are ill-conditioned
+    (:func:`~prioctl.laws.cholesky.ridge_from_normal`)."""
+    A, B = normal_equations(Xw, Yw)  # ΦᵀWΦ (d, d), ΦᵀWU (d, k)
+    return ridge_from_normal(A, B, lam, lambda: (Xw, Yw), stacklevel=3)
 
 
-def _svd_ridge(Xw: FloatArray, Yw: FloatArray, lam: float) -> FloatArray:
-    """The ridge (λ > 0) or minimum-norm (λ = 0) solution from the SVD of ``Xw``."""
-    try:
-        Us, s, Vt = linalg.svd(Xw, full_matrices=False, lapack_driver="gesdd")
-    except linalg.LinAlgError:  # pragma: no cover - gesdd did not converge
-        Us, s, Vt = linalg.svd(Xw, full_matrices=False, lapack_driver="gesvd")
-    if lam > 0:
-        f = s / (s * s + lam)  # (r,)
-    else:
-        cutoff = max(Xw.shape) * np.finfo(np.float64).eps * (s[0] if s.size else 0.0)
-        f = np.zeros_like(s)
-        big = s > cutoff
-        f[big] = 1.0 / s[big]
-    theta: FloatArray = Vt.T @ (f[:, None] * (Us.T @ Yw))  # (d, k)
-    return theta
+_svd_ridge = svd_ridge  # the ridge from the SVD of W^½Φ (prioctl.laws.cholesky)
 
 
 # --- validation -------------------------------------------------------------------------
