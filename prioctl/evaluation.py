@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import threading
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
@@ -803,7 +804,6 @@ def evaluate(
         keep_trajectory=keep_trajectories,
         law_bytes=data,
     )
-    _CACHE.clear()  # forked workers and the serial executor start from a clean cache
     show = sys.stderr.isatty() if progress is None else progress
     bar = None
     if show:
@@ -843,12 +843,28 @@ def preset_digest(preset: Preset) -> str:
     return h.hexdigest()
 
 
+_LAW_BYTES: weakref.WeakKeyDictionary[PrioritizedLaw, tuple[float, bytes]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 def law_file_bytes(law: PrioritizedLaw) -> bytes:
-    """The bytes of ``law``'s file (``law.save`` into a temporary folder, read back)."""
+    """The bytes of ``law``'s file (``law.save`` into a temporary folder, read back).
+
+    Kept per law object (weakly) with its command margin, the one thing
+    :meth:`~prioctl.laws.law.PrioritizedLaw.set_command_margin` changes in place: a study
+    evaluates each fitted law block after block, and the same bytes (the same SHA-256) let
+    the workers keep the controller they built from them.
+    """
     import tempfile
 
+    kept = _LAW_BYTES.get(law)
+    if kept is not None and kept[0] == law.command_margin:
+        return kept[1]
     with tempfile.TemporaryDirectory() as tmp:
-        return law.save(Path(tmp) / "law.h5").read_bytes()
+        data = law.save(Path(tmp) / "law.h5").read_bytes()
+    _LAW_BYTES[law] = (law.command_margin, data)
+    return data
 
 
 def save_trajectories(evaluation: Evaluation, path: str | os.PathLike[str]) -> Path:
