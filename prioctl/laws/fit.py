@@ -34,7 +34,7 @@ import hashlib
 import os
 import sys
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -156,13 +156,17 @@ class LevelCache:
     orders that share a bottom share those levels.  The cache belongs to one set of
     demonstrations and one :class:`FitSettings`; ``fits`` counts the levels actually
     fitted, ``"final"`` (on all samples) and ``"cv"`` (the held-out folds) apart, and
-    ``reused`` the lookups it answered.
+    ``reused`` the lookups it answered.  ``shared`` keeps what the levels' fits share below
+    the level: per fold the scalers, the scaled features and, for a level with no level
+    below it, the weights and normal equations of Eq. (RWR), which no λ changes
+    (:class:`_Shared`), so the orders of a search share their folds' rows too.
     """
 
     def __init__(self) -> None:
         self._levels: dict[tuple[Any, ...], Level] = {}
         self.fits: dict[str, int] = {"final": 0, "cv": 0}
         self.reused: dict[str, int] = {"final": 0, "cv": 0}
+        self.shared = _Shared()
 
     def lookup(self, key: tuple[Any, ...], fold: int | None) -> Level | None:
         lev = self._levels.get(key)
@@ -293,19 +297,30 @@ def _level_scalers(
     # rows in a fixed order (by name), so that every order of the same primitives gets the
     # same scaler, bit for bit
     union = np.concatenate([data[n].V for n in sorted(data)])
-    out: dict[tuple[str, ...], _Scaler] = {}
-    for inputs in levels:
-        cols = union[:, problem.index(inputs)]
-        if scaling == "none":
-            out[inputs] = _Scaler(np.zeros(cols.shape[1]), np.ones(cols.shape[1]))
-            continue
-        raw_mean, raw_scale = cols.mean(axis=0), cols.std(axis=0)
-        mean, scale = _standardizer(cols)
-        white = None
-        if scaling == "whitened":
-            white = _whitening((cols - mean) / scale, ~_flat(raw_mean, raw_scale))
-        out[inputs] = _Scaler(mean, scale, white)
-    return out
+    return {inputs: _union_scaler(union[:, problem.index(inputs)], scaling) for inputs in levels}
+
+
+def _level_scaler(
+    problem: _Problem, data: dict[str, PrimitiveData], scaling: str, inputs: tuple[str, ...]
+) -> _Scaler | None:
+    """The scaler of one level, as :func:`_level_scalers` makes it (the same array of the
+    union's rows and the level's columns, so the same bits), without the other levels'."""
+    if scaling == "per-level":
+        return None
+    idx = problem.index(inputs)
+    return _union_scaler(np.concatenate([data[n].V[:, idx] for n in sorted(data)]), scaling)
+
+
+def _union_scaler(cols: FloatArray, scaling: str) -> _Scaler:
+    """The scaler of a level's columns ``cols`` of the union's rows."""
+    if scaling == "none":
+        return _Scaler(np.zeros(cols.shape[1]), np.ones(cols.shape[1]))
+    raw_mean, raw_scale = cols.mean(axis=0), cols.std(axis=0)
+    mean, scale = _standardizer(cols)
+    white = None
+    if scaling == "whitened":
+        white = _whitening((cols - mean) / scale, ~_flat(raw_mean, raw_scale))
+    return _Scaler(mean, scale, white)
 
 
 def _fit_level(
@@ -373,11 +388,31 @@ def _fit_level(
         if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
             theta = sc.whitening @ theta
         return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
+    return _kernel_level(name, inputs, dims, sc, z, uhat, cost, w, len(lower), cfg, lam, info)
+
+
+def _kernel_level(
+    name: str,
+    inputs: tuple[str, ...],
+    dims: tuple[int, ...],
+    sc: _Scaler,
+    z: FloatArray,
+    uhat: FloatArray,
+    cost: FloatArray,
+    w: FloatArray,
+    n_lower: int,
+    cfg: FitSettings,
+    lam: float,
+    info: dict[str, Any],
+) -> Level:
+    """A kernel level, Eq. (kernel): Δu(s) = k(s)ᵀ(K + D)⁻¹Û on the scaled features ``z``
+    (n, d) of its training samples, D = λŴ⁻¹ (``rwr``) or λ diag(c) (``crkr``)."""
+    n = z.shape[0]
     from prioctl.laws.regression import NystroemKernelRidge, WeightedKernelRidge
 
     sel = np.arange(n)
     if cfg.max_support is not None and n > cfg.max_support:
-        rng = np.random.default_rng([cfg.seed, len(lower), n])
+        rng = np.random.default_rng([cfg.seed, n_lower, n])
         sel = np.sort(rng.choice(n, size=cfg.max_support, replace=False))
         info["n_support_subsampled_from"] = n
     kest: WeightedKernelRidge
@@ -405,7 +440,7 @@ def _fit_level(
             lam=lam,
             regularizer=cfg.regularizer,
             n_components=min(components(cfg, sel.shape[0]), sel.shape[0]),
-            random_state=np.random.default_rng([cfg.seed, len(lower), n, 1]),
+            random_state=np.random.default_rng([cfg.seed, n_lower, n, 1]),
         )
     else:
         kest = WeightedKernelRidge(
@@ -447,6 +482,311 @@ def _fit_level(
     )
 
 
+# --- held-out folds without waste: what no λ changes is formed once ---------------------
+#
+# Algorithm 1 at one λ on one fold: level i's offsets û = u − u₀ − Σ_{j<i} φ_jᵀθ_j depend on
+# λ through the levels below it (their θ_j), and so do its weights ŵ = exp(−α ûᵀNû) and the
+# normal equations ΦᵀŴΦ, ΦᵀŴÛ of Eq. (RWR).  Its features Φ do not: the training rows of a
+# fold, their scaler (from the union of the fold's demonstrations) and the scaled Φ are the
+# same for every λ (and α), and so are the lower levels' scaled features on the level's
+# rows (only their θ_j changes).  A level with no level below it (the lowest of an order,
+# the single model) has û = u − u₀ itself: its weights and both normal matrices are the
+# same for every λ, and each λ costs one Cholesky factorization of ΦᵀŴΦ + λI.  The
+# arithmetic is the from-scratch fit's, operation for operation (the same arrays enter the
+# same NumPy/LAPACK calls), so the laws agree to the last bits; ``_fit_problem(...,
+# shared=False)`` is that from-scratch fit, kept as the reference.
+
+
+@dataclass(frozen=True)
+class _Design:
+    """A level's regression rows on one fold's training samples (or on all samples), the
+    parts no λ changes: Φ scaled (z, the rows of Eq. (RWR)), u − u₀ before the lower levels'
+    offsets, the metric N, and ûᵀNû with no level below (formed per part, as
+    :func:`_fit_level` forms it)."""
+
+    sc: _Scaler
+    z: FloatArray  # (n, d)
+    target: FloatArray  # (n, nv)
+    metric: FloatArray | None  # (n, nv, nv); None: identity
+    cost0: FloatArray  # (n,)
+    finite: bool  # z and the targets are finite (else _fit_level says where they are not)
+
+
+@dataclass(frozen=True)
+class _Weighted:
+    """The weights of one level at one α (Algorithm 1's ŵ), and for a linear level the normal
+    equations ΦᵀŴΦ (``gram``) and ΦᵀŴÛ (``rhs``) of Eq. (RWR) without λ."""
+
+    w: FloatArray  # ŵ = exp(−α ûᵀNû), (n,)
+    sw: FloatArray  # the regression's weights: ŵ (rwr), 1/c (crkr), (n,)
+    alpha_used: float
+    mean_cost: float
+    effective: float
+    gram: FloatArray | None
+    rhs: FloatArray | None
+    finite: bool  # ŵ and the regression weights are finite
+
+
+def _root_weighted(
+    z: FloatArray, uhat: FloatArray, sw: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """W^½Φ and W^½Û, as :class:`~prioctl.laws.regression.WeightedRidge` forms them."""
+    r = np.sqrt(sw)[:, None]
+    return z * r, uhat * r
+
+
+def _weighted(
+    name: str,
+    uhat: FloatArray,
+    cost: FloatArray,
+    z: FloatArray | None,
+    cfg: FitSettings,
+    alpha: float,
+) -> _Weighted:
+    """ŵ = exp(−α ûᵀNû) (α relative: α / mean(ûᵀNû)) and, given the scaled features ``z``,
+    ΦᵀŴΦ and ΦᵀŴÛ (rwr; crkr: the weights 1/c of its primal form)."""
+    from prioctl.laws.cholesky import normal_equations
+
+    mean_cost = float(np.mean(cost))
+    alpha_used = alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else alpha
+    w = np.exp(-alpha_used * cost)
+    if not np.any(w > 0):
+        raise FitError(
+            f"level {name!r}: every weight exp(-alpha * cost) underflowed to 0"
+            f" (alpha {alpha_used:g}); "
+            "use a smaller --alpha or --alpha-mode relative"
+        )
+    sw = w
+    if cfg.regularizer == "crkr":
+        floor = 1e-12 * max(float(np.max(cost)), 1e-300)
+        sw = 1.0 / np.maximum(cost, floor)
+    finite = bool(np.isfinite(w).all() and np.isfinite(sw).all())
+    gram = rhs = None
+    if z is not None and finite:
+        gram, rhs = normal_equations(*_root_weighted(z, uhat, sw))
+    return _Weighted(
+        w=w,
+        sw=sw,
+        alpha_used=alpha_used,
+        mean_cost=mean_cost,
+        effective=float(w.sum() ** 2 / np.sum(w * w)),
+        gram=gram,
+        rhs=rhs,
+        finite=finite,
+    )
+
+
+class _Shared:
+    """The λ-independent parts of the fits of one set of demonstrations and one
+    :class:`FitSettings` (see the comment above): per fold the levels' scalers and
+    :class:`_Design`, per fold and α the :class:`_Weighted` of the levels without a level
+    below, and the linear levels' scaled features on every primitive's rows.  Keyed by
+    names, not by an order's column layout, so the orders of a search share them (through
+    :class:`LevelCache`); ``formed`` counts what was formed, ``reused`` the lookups it
+    answered."""
+
+    def __init__(self) -> None:
+        self._store: dict[tuple[Any, ...], Any] = {}
+        self.formed: dict[str, int] = {}
+        self.reused: dict[str, int] = {}
+
+    def _get(self, key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        hit = self._store.get(key)
+        if hit is None:
+            hit = self._store[key] = make()
+            self.formed[key[0]] = self.formed.get(key[0], 0) + 1
+        else:
+            self.reused[key[0]] = self.reused.get(key[0], 0) + 1
+        return hit
+
+    @staticmethod
+    def _context(problem: _Problem, cfg: FitSettings) -> tuple[Any, ...]:
+        """What the shared parts depend on besides the names and the fold."""
+        return (
+            tuple(sorted(problem.dims)),
+            cfg.scaling,
+            cfg.metric,
+            cfg.alpha_mode,
+            cfg.regularizer,
+            cfg.model,
+            cfg.folds,
+        )
+
+    def scaler(
+        self,
+        problem: _Problem,
+        data: dict[str, PrimitiveData],
+        cfg: FitSettings,
+        inputs: tuple[str, ...],
+        fold: int | None,
+    ) -> _Scaler | None:
+        key = ("scaler", self._context(problem, cfg), inputs, fold)
+        box = self._get(key, lambda: [_level_scaler(problem, data, cfg.scaling, inputs)])
+        out: _Scaler | None = box[0]
+        return out
+
+    def design(
+        self,
+        problem: _Problem,
+        data: dict[str, PrimitiveData],
+        name: str,
+        inputs: tuple[str, ...],
+        parts: list[PrimitiveData],
+        cfg: FitSettings,
+        fold: int | None,
+    ) -> _Design:
+        def make() -> _Design:
+            idx = problem.index(inputs)
+            phi = np.concatenate([d.V[:, idx] for d in parts])
+            n, dim = phi.shape
+            if n <= dim:
+                where = "the union of all primitives" if len(parts) > 1 else f"primitive {name!r}"
+                raise FitError(
+                    f"{where} has {n} samples, fewer than its {dim} features; "
+                    "record longer demonstrations"
+                )
+            scaler = self.scaler(problem, data, cfg, inputs, fold)
+            sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
+            z = (phi - sc.mean) / sc.scale
+            if sc.whitening is not None:
+                z = z @ sc.whitening
+            target = np.concatenate([d.target for d in parts])
+            metric = (
+                None
+                if parts[0].metric_weight is None
+                else np.concatenate([d.metric_weight for d in parts])
+            )
+            cost0 = np.concatenate([_cost(d.target, d.metric_weight) for d in parts])
+            finite = bool(np.isfinite(z).all() and np.isfinite(target).all())
+            return _Design(sc, z, target, metric, cost0, finite)
+
+        key = ("design", self._context(problem, cfg), name, inputs, fold)
+        out: _Design = self._get(key, make)
+        return out
+
+    def weighted(
+        self,
+        problem: _Problem,
+        name: str,
+        inputs: tuple[str, ...],
+        des: _Design,
+        cfg: FitSettings,
+        alpha: float,
+        fold: int | None,
+    ) -> _Weighted:
+        """The weights (and normal equations) of a level with no level below it."""
+        z = des.z if cfg.model == "linear" else None
+        key = ("weighted", self._context(problem, cfg), name, inputs, fold, float(alpha))
+        out: _Weighted = self._get(
+            key, lambda: _weighted(name, des.target, des.cost0, z, cfg, alpha)
+        )
+        return out
+
+    def offset(
+        self,
+        lev: Level,
+        d: PrimitiveData,
+        lidx: NDArray[np.intp],
+        where: str,
+        fold: int | None,
+    ) -> FloatArray:
+        """Δu of ``lev`` on the rows of ``d`` (``where``: ``"train"`` or ``"test"`` of
+        ``fold``), as :func:`_offset`; a linear level's scaled features are kept (only its
+        θ changes with λ), keyed by its scaler too."""
+        if lev.theta is None:
+            return _offset(lev, d.V[:, lidx])
+        key = ("features", d.name, where, fold, lev.inputs)
+        hit = self._store.get(key)
+        if (
+            hit is not None
+            and np.array_equal(hit[0], lev.mean)
+            and np.array_equal(hit[1], lev.scale)
+        ):
+            self.reused["features"] = self.reused.get("features", 0) + 1
+            z = hit[2]
+        else:  # as Level.offset_batch forms it
+            z = (d.V[:, lidx] - lev.mean) / lev.scale
+            if hit is None:
+                self._store[key] = (lev.mean, lev.scale, z)
+                self.formed["features"] = self.formed.get("features", 0) + 1
+        out: FloatArray = z @ lev.theta
+        return out
+
+
+def _fit_level_shared(
+    problem: _Problem,
+    data: dict[str, PrimitiveData],
+    name: str,
+    inputs: tuple[str, ...],
+    parts: list[PrimitiveData],
+    lower: Sequence[tuple[Level, NDArray[np.intp]]],
+    cfg: FitSettings,
+    lam: float,
+    alpha: float,
+    share: _Shared,
+    fold: int | None,
+) -> Level:
+    """:func:`_fit_level` from the parts ``share`` keeps over λ (the same arithmetic).
+
+    A linear level without a level below solves Eq. (RWR) from the shared ΦᵀŴΦ and ΦᵀŴÛ
+    (one Cholesky factorization per λ, the SVD fallback of an ill-conditioned λ as before);
+    a level above others forms its offsets, weights and normal equations at this λ on the
+    shared scaled features.  Anything not finite goes to :func:`_fit_level`, which raises
+    what it raises."""
+    from prioctl.laws.cholesky import normal_equations, ridge_from_normal
+
+    des = share.design(problem, data, name, inputs, parts, cfg, fold)
+
+    def from_scratch() -> Level:
+        scaler = share.scaler(problem, data, cfg, inputs, fold)
+        return _fit_level(problem, name, inputs, parts, lower, cfg, lam, alpha, scaler)
+
+    if not des.finite:
+        return from_scratch()
+    if lower:
+        (d,) = parts  # only the single model has several parts, and nothing below it
+        uhat = des.target.copy()
+        for lev, lidx in lower:
+            uhat -= share.offset(lev, d, lidx, "train", fold)
+        if not np.isfinite(uhat).all():
+            return from_scratch()
+        cost = _cost(uhat, des.metric)
+        wt = _weighted(name, uhat, cost, None, cfg, alpha)
+    else:
+        uhat, cost = des.target, des.cost0
+        wt = share.weighted(problem, name, inputs, des, cfg, alpha, fold)
+    if not wt.finite:
+        return from_scratch()
+    n = des.z.shape[0]
+    dims = tuple(problem.dims[n_] for n_ in inputs)
+    info: dict[str, Any] = {
+        "alpha_used": wt.alpha_used,
+        "lam": lam,
+        "n_samples": n,
+        "mean_cost": wt.mean_cost,
+        "effective_samples": wt.effective,
+    }
+    sc = des.sc
+    if cfg.model != "linear":
+        return _kernel_level(
+            name, inputs, dims, sc, des.z, uhat, cost, wt.w, len(lower), cfg, lam, info
+        )
+    # Eq. (RWR): θ = (ΦᵀŴΦ + λI)⁻¹ΦᵀŴÛ (crkr: its primal form, weights 1/c)
+    if wt.gram is not None and wt.rhs is not None:
+        gram, rhs = wt.gram, wt.rhs
+    else:
+        gram, rhs = normal_equations(*_root_weighted(des.z, uhat, wt.sw))
+    solved = ridge_from_normal(
+        gram, rhs, lam, lambda: _root_weighted(des.z, uhat, wt.sw), stacklevel=3
+    )
+    # the layout of WeightedRidge.coef_, as _fit_level reads it back
+    coef = solved[:, 0].copy() if solved.shape[1] == 1 else np.ascontiguousarray(solved.T)
+    theta = np.asarray(coef, dtype=np.float64).T.copy()  # (d, nv), for z
+    if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
+        theta = sc.whitening @ theta
+    return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
+
+
 def components(cfg: FitSettings, n: int) -> int:
     """Nyström landmarks M of a level with ``n`` samples: ``cfg.components``, or
     :data:`~prioctl.laws.settings.DEFAULT_COMPONENTS` capped at ``n``."""
@@ -463,10 +803,13 @@ def _fit_levels(
     alpha: float,
     cache: LevelCache | None = None,
     fold: int | None = None,
+    share: _Shared | None = None,
 ) -> list[Level]:
     """Every level of the law (highest priority first) on ``data`` (all samples, or the
     training part of held-out fold ``fold``), through ``cache`` when given: a level is
-    keyed by its primitive, the primitives below it (lowest first), λ, α and the fold."""
+    keyed by its primitive, the primitives below it (lowest first), λ, α and the fold.
+    With ``share``, from the parts it keeps over λ (:func:`_fit_level_shared`); without,
+    every level from scratch (:func:`_fit_level`)."""
     memo: list[dict[tuple[str, ...], _Scaler] | None] = []
 
     def scaler(inputs: tuple[str, ...]) -> _Scaler | None:
@@ -482,7 +825,14 @@ def _fit_levels(
         lev = None if cache is None else cache.lookup(key, fold)
         if lev is None:
             parts = [data[n] for n in problem.order] if cfg.single else [data[name]]
-            lev = _fit_level(problem, name, inputs, parts, lower, cfg, lam, alpha, scaler(inputs))
+            if share is None:
+                lev = _fit_level(
+                    problem, name, inputs, parts, lower, cfg, lam, alpha, scaler(inputs)
+                )
+            else:
+                lev = _fit_level_shared(
+                    problem, data, name, inputs, parts, lower, cfg, lam, alpha, share, fold
+                )
             if cache is not None:
                 cache.store(key, fold, lev)
         return lev
@@ -538,8 +888,15 @@ class _Sums:
         self.samples = np.zeros(P, dtype=np.int64)
 
     def add(
-        self, problem: _Problem, levels: Sequence[Level], test: dict[str, PrimitiveData]
+        self,
+        problem: _Problem,
+        levels: Sequence[Level],
+        test: dict[str, PrimitiveData],
+        share: _Shared | None = None,
+        where: tuple[str, int | None] = ("test", None),
     ) -> None:
+        """Add the errors of ``levels`` on ``test`` (with ``share``: the rows ``where``,
+        ``"test"`` or ``"train"`` of a fold, whose scaled features it keeps)."""
         from prioctl.laws.diagnostics import task_residual_ms
 
         m = problem.m
@@ -547,7 +904,12 @@ class _Sums:
             d = test[name]
             if d.n == 0:
                 continue
-            du = _offsets(problem, levels, d)
+            if share is None:
+                du = _offsets(problem, levels, d)
+            else:  # as _offsets, each level's features kept over λ
+                du = np.zeros_like(d.target)
+                for lev in levels:
+                    du += share.offset(lev, d, problem.index(lev.inputs), *where)
             self.joint[i] += float(np.sum((du - d.target) ** 2))
             self.joint_ref[i] += float(np.sum(d.target**2))
             self.task[i] += task_residual_ms(d.u0 + du, d.jac, d.drift, d.V[:, :m], problem.slices)
@@ -565,6 +927,20 @@ class _Sums:
         )
 
 
+_Split = tuple[int, dict[str, PrimitiveData], dict[str, PrimitiveData]]
+
+
+def _fold_splits(problem: _Problem, k: int) -> Iterator[_Split]:
+    """The held-out folds (variant index mod k): (fold, training data, held-out data), the
+    folds where every primitive has both."""
+    for f in range(k):
+        train = {n: d.subset(d.variant % k != f) for n, d in problem.data.items()}
+        test = {n: d.subset(d.variant % k == f) for n, d in problem.data.items()}
+        if any(t.n == 0 for t in test.values()) or any(t.n == 0 for t in train.values()):
+            continue
+        yield f, train, test
+
+
 def _held_out(
     problem: _Problem,
     cfg: FitSettings,
@@ -572,19 +948,19 @@ def _held_out(
     alpha: float,
     tick: Callable[[], None] | None = None,
     cache: LevelCache | None = None,
+    share: _Shared | None = None,
+    splits: Sequence[_Split] | None = None,
 ) -> TaskSpaceErrors:
     """Task- and joint-space errors of the composed law on held-out variants: k-fold over
     the recorded variants (variant index mod k), each sample predicted by the law fitted
-    without its fold."""
+    without its fold.  ``splits``: the folds, formed once for every λ and α (else here);
+    ``share``: the levels from the parts that no λ changes (:class:`_Shared`)."""
     k = cfg.folds
     sums = _Sums(len(problem.order))
     used = 0
-    for f in range(k):
-        train = {n: d.subset(d.variant % k != f) for n, d in problem.data.items()}
-        test = {n: d.subset(d.variant % k == f) for n, d in problem.data.items()}
-        if any(t.n == 0 for t in test.values()) or any(t.n == 0 for t in train.values()):
-            continue
-        sums.add(problem, _fit_levels(problem, train, cfg, lam, alpha, cache, f), test)
+    for f, train, test in _fold_splits(problem, k) if splits is None else splits:
+        levels = _fit_levels(problem, train, cfg, lam, alpha, cache, f, share)
+        sums.add(problem, levels, test, share, ("test", f))
         used += 1
         if tick is not None:
             tick()
@@ -822,10 +1198,22 @@ def _fit_problem(
     progress: bool | None,
     cache: LevelCache | None = None,
     demos_sha256: str | None = None,
+    shared: bool = True,
 ) -> PrioritizedLaw:
     """Select λ/α on held-out folds (when asked), fit the law on all data, and measure it;
-    every level through ``cache`` when given (a search's orders share it)."""
+    every level through ``cache`` when given (a search's orders share it).
+
+    The folds are split once, and every λ and α of the grid fits its levels from the parts
+    of each fold that do not depend on λ (:class:`_Shared`, ``cache.shared`` when a cache
+    is given, so orders share them too).  ``shared=False``: the reference, every level of
+    every grid point from scratch (the same laws, to the last bits).
+    """
     seq = problem.order
+    share: _Shared | None = None
+    splits: list[_Split] | None = None
+    if shared:
+        share = cache.shared if cache is not None else _Shared()
+        splits = list(_fold_splits(problem, cfg.folds))
     lams, alphas = cfg.lam_candidates, cfg.alpha_candidates
     searched = len(lams) > 1 or len(alphas) > 1
     bar = None
@@ -844,7 +1232,10 @@ def _fit_problem(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if searched:
-            grid = [[_held_out(problem, cfg, lv, a, tick, cache) for lv in lams] for a in alphas]
+            grid = [
+                [_held_out(problem, cfg, lv, a, tick, cache, share, splits) for lv in lams]
+                for a in alphas
+            ]
             scores = np.array([[e.score(cfg.rule) for e in row] for row in grid])
             best = np.where(np.isfinite(scores), scores, np.inf)
             ia, il = np.unravel_index(int(np.argmin(best)), scores.shape)
@@ -853,7 +1244,7 @@ def _fit_problem(
         else:
             lam, alpha = lams[0], alphas[0]
             try:
-                diagnostics = _held_out(problem, cfg, lam, alpha, tick, cache)
+                diagnostics = _held_out(problem, cfg, lam, alpha, tick, cache, share, splits)
             except FitError as exc:  # λ and α given: the law does not need the folds
                 warnings.warn(f"no held-out diagnostics: {exc}", RuntimeWarning, stacklevel=2)
                 diagnostics = None
@@ -863,7 +1254,7 @@ def _fit_problem(
     _pass_on(caught, quiet=searched)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        levels = _fit_levels(problem, problem.data, cfg, lam, alpha, cache)
+        levels = _fit_levels(problem, problem.data, cfg, lam, alpha, cache, None, share)
     _pass_on(caught, quiet=False)
     selection: dict[str, Any] = {}
     if searched:
@@ -878,7 +1269,7 @@ def _fit_problem(
             "rule_name": cfg.rule,
         }
     train = _Sums(len(seq))
-    train.add(problem, levels, problem.data)
+    train.add(problem, levels, problem.data, share, ("train", None))
     meta: dict[str, Any] = {
         "model": cfg.model,
         "kernel": cfg.kernel if cfg.model == "kernel" else "",
