@@ -6,7 +6,7 @@ Eq. (RWR) from one ΦᵀŴΦ, ΦᵀŴÛ per fold and α; a search shares them ac
 its :class:`~prioctl.laws.fit.LevelCache`.  Held here to the from-scratch fit
 (``_fit_problem(..., shared=False)``, every level of every grid point formed anew): the same
 λ, the same selection grid and the same law to 1e-10 — for several orders, the single
-model, the scalings, ``crkr``, the inertia metric, an α grid,
+model, the scalings, ``crkr``, the inertia metric, an α grid, the exact kernel and Nyström,
 rank-deficient data with λ = 0 (the SVD fallback) — and the sharing itself is counted, so
 a fit that quietly assembled everything per λ again would fail too.
 """
@@ -192,3 +192,31 @@ def test_rank_deficient_levels_take_the_same_svd_fallback_in_both_paths(
         assert shared_calls == sorted(calls) and 0.0 in shared_calls, settings
         _assert_same_law(got, ref)
         assert all(np.isfinite(lv.theta).all() for lv in got.levels)  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"approx": "nystroem", "components": 60},
+        {"approx": "nystroem", "components": 60, "regularizer": "crkr", "single": True},
+        {"approx": "exact", "max_support": 150, "kernel": "rbf"},
+    ],
+)
+def test_kernel_levels_share_folds_with_the_same_law(demos: Path, settings: dict[str, Any]) -> None:
+    lams = (1e-3, 1e-1, 10.0)
+    cfg = FitSettings(model="kernel", lam_grid=lams, folds=3, **settings)
+    cache = fitmod.LevelCache()
+    got = _fit(demos, "hit,move,orient", cfg, shared=True, cache=cache)
+    _assert_same_law(got, _fit(demos, "hit,move,orient", cfg, shared=False))
+    memos = cache.shared.nystroem_memos()
+    if cfg.approx != "nystroem":
+        assert memos == []
+        return
+    # the lowest level (or the single model): FᵀΩF, FᵀΩU and P formed once per fold for the
+    # whole grid; above it P is reused while only the weights change with λ
+    folds = cfg.folds + 1
+    assert len(memos) == folds * (1 if cfg.single else 3)
+    assert sum(m.reused["normal"] for m in memos) >= cfg.folds * (len(lams) - 1)
+    assert sum(m.reused["projection"] for m in memos) >= cfg.folds * (len(lams) - 1) * (
+        1 if cfg.single else 3
+    )

@@ -51,6 +51,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
     from prioctl.io.demos import Demos
+    from prioctl.laws.regression import NystroemMemo
 
     FloatArray = NDArray[np.float64]
 
@@ -404,9 +405,12 @@ def _kernel_level(
     cfg: FitSettings,
     lam: float,
     info: dict[str, Any],
+    memo: NystroemMemo | None = None,
 ) -> Level:
     """A kernel level, Eq. (kernel): Δu(s) = k(s)ᵀ(K + D)⁻¹Û on the scaled features ``z``
-    (n, d) of its training samples, D = λŴ⁻¹ (``rwr``) or λ diag(c) (``crkr``)."""
+    (n, d) of its training samples, D = λŴ⁻¹ (``rwr``) or λ diag(c) (``crkr``).  ``memo``
+    (Nyström only): the bandwidth, projection and normal matrices other λ formed for this
+    level on the same rows (:class:`~prioctl.laws.regression.NystroemMemo`, content-checked)."""
     n = z.shape[0]
     from prioctl.laws.regression import NystroemKernelRidge, WeightedKernelRidge
 
@@ -433,7 +437,12 @@ def _kernel_level(
                 cost[sel] if cfg.regularizer == "crkr" else None,
                 "NystroemKernelRidge",
             )
-            bw = median_bandwidth(z[sel][keep], cfg.seed)
+            support = z[sel][keep]
+            bw = (
+                median_bandwidth(support, cfg.seed)
+                if memo is None
+                else memo.median_bandwidth(support, cfg.seed)
+            )
         kest = NystroemKernelRidge(
             kernel=cfg.kernel,
             bandwidth=bw,
@@ -453,6 +462,8 @@ def _kernel_level(
     kw: dict[str, Any] = {"sample_weight": w[sel]}
     if cfg.regularizer == "crkr":
         kw["sample_cost"] = cost[sel]
+    if isinstance(kest, NystroemKernelRidge) and memo is not None:
+        kw["memo"] = memo
     kest.fit(z[sel], uhat[sel], **kw)
     nystroem = None
     if isinstance(kest, NystroemKernelRidge):
@@ -682,6 +693,25 @@ class _Shared:
         )
         return out
 
+    def nystroem(
+        self,
+        problem: _Problem,
+        name: str,
+        inputs: tuple[str, ...],
+        cfg: FitSettings,
+        fold: int | None,
+    ) -> NystroemMemo:
+        """The :class:`~prioctl.laws.regression.NystroemMemo` of a level on a fold's rows."""
+        from prioctl.laws.regression import NystroemMemo
+
+        key = ("nystroem", self._context(problem, cfg), name, inputs, fold)
+        out: NystroemMemo = self._get(key, NystroemMemo)
+        return out
+
+    def nystroem_memos(self) -> list[NystroemMemo]:
+        """Every Nyström memo kept (one per level and fold)."""
+        return [v for k, v in self._store.items() if k[0] == "nystroem"]
+
     def offset(
         self,
         lev: Level,
@@ -768,8 +798,11 @@ def _fit_level_shared(
     }
     sc = des.sc
     if cfg.model != "linear":
+        memo = (
+            share.nystroem(problem, name, inputs, cfg, fold) if cfg.approx == "nystroem" else None
+        )
         return _kernel_level(
-            name, inputs, dims, sc, des.z, uhat, cost, wt.w, len(lower), cfg, lam, info
+            name, inputs, dims, sc, des.z, uhat, cost, wt.w, len(lower), cfg, lam, info, memo
         )
     # Eq. (RWR): θ = (ΦᵀŴΦ + λI)⁻¹ΦᵀŴÛ (crkr: its primal form, weights 1/c)
     if wt.gram is not None and wt.rhs is not None:

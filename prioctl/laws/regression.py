@@ -321,8 +321,17 @@ class NystroemKernelRidge(WeightedKernelRidge):
         y: ArrayLike,
         sample_weight: ArrayLike | None = None,
         sample_cost: ArrayLike | None = None,
+        *,
+        memo: NystroemMemo | None = None,
     ) -> Self:
         """Fit β on ``X`` (n, d), ``y`` (n,) or (n, k) (arguments as the exact fit).
+
+        Args:
+            X, y, sample_weight, sample_cost: as :meth:`WeightedKernelRidge.fit`.
+            memo: what fits of the same level at other λ formed (:class:`NystroemMemo`):
+                P when the landmarks and the bandwidth are the same, FᵀΩF and FᵀΩU when
+                the support, its weights and its targets are the same too; updated with
+                what this fit forms.  The result is the one without it, to the bit.
 
         Returns:
             self.
@@ -367,8 +376,13 @@ class NystroemKernelRidge(WeightedKernelRidge):
         # other core busy (eigh of 500 x 500: 1.0 s against 0.1 s), and unsafe at large
         # orders (prioctl.laws.cholesky); the O(n M²) part runs on our own threads
         with blas_single_thread():
-            P = _nystroem_projection(kern, L)  # (M, r)
-            A, B = _nystroem_normal(kern, S, L, P, omega, U)  # FᵀΩF (r, r), FᵀΩU (r, k)
+            if memo is None:
+                P = _nystroem_projection(kern, L)  # (M, r)
+                A, B = _nystroem_normal(kern, S, L, P, omega, U)  # FᵀΩF (r, r), FᵀΩU (r, k)
+            else:
+                P = memo.projection(kern, L)
+                A, B = memo.normal(kern, S, L, P, omega, U)
+                A = A.copy()  # the memo's stays without λ
             A.flat[:: A.shape[0] + 1] += lam
             coef = _sym_solve(A, B, lam)  # w (r, k)
             self.dual_coef_ = P @ coef  # β (M, k)
@@ -382,6 +396,90 @@ class NystroemKernelRidge(WeightedKernelRidge):
         self.jitter_ = 0.0
         self._one_d = one_d
         return self
+
+
+class NystroemMemo:
+    """The parts of :meth:`NystroemKernelRidge.fit` that no λ changes, for the fits of one
+    level over a λ sweep (``prioctl.laws.fit`` keeps one per level and fold).
+
+    With ``rwr`` the weighted ridge on the Nyström features F = k(S, L) P is
+    ``w = (FᵀΩF + λI)⁻¹FᵀΩU``: the projection P depends on the landmarks L and the kernel
+    only, and FᵀΩF, FᵀΩU on the support S, its weights Ω and targets U too, not on λ
+    (``crkr``: ω = c_max/c and λ c_max, the same).  For the lowest level of an order
+    (and the single model) all of them are the same at every λ: each further λ costs one
+    r × r solve.  Above it the weights change with λ (through the offsets of the levels
+    below), so only P is reused.  Every reuse is checked on the inputs' values (exact
+    equality), so a reused part is the part this fit would form, bit for bit.
+
+    The median-heuristic bandwidth of the level's support rows (formed in
+    ``prioctl.laws.fit``) is kept the same way.
+
+    Attributes:
+        formed, reused: counts per part (``"projection"``, ``"normal"``, ``"bandwidth"``).
+    """
+
+    def __init__(self) -> None:
+        self._projection: tuple[str, float, FloatArray, FloatArray] | None = None
+        self._normal: (
+            tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None
+        ) = None
+        self._bandwidth: tuple[FloatArray, int, float] | None = None
+        self.formed: dict[str, int] = {"projection": 0, "normal": 0, "bandwidth": 0}
+        self.reused: dict[str, int] = {"projection": 0, "normal": 0, "bandwidth": 0}
+
+    def projection(self, kern: Kernel, L: FloatArray) -> FloatArray:
+        """:func:`_nystroem_projection` of the landmarks ``L``, or the kept one for them."""
+        p = self._projection
+        if (
+            p is not None
+            and p[0] == kern.name
+            and p[1] == kern.bandwidth
+            and np.array_equal(p[2], L)
+        ):
+            self.reused["projection"] += 1
+            return p[3]
+        P = _nystroem_projection(kern, L)
+        self._projection = (kern.name, float(kern.bandwidth), L, P)
+        self.formed["projection"] += 1
+        return P
+
+    def normal(
+        self,
+        kern: Kernel,
+        S: FloatArray,
+        L: FloatArray,
+        P: FloatArray,
+        omega: FloatArray,
+        U: FloatArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """:func:`_nystroem_normal` (FᵀΩF, FᵀΩU), or the kept one for the same inputs (the
+        caller adds λ to a copy)."""
+        q = self._normal
+        if (
+            q is not None
+            and q[0] is P  # the projection kept above: the same kernel and landmarks
+            and np.array_equal(q[1], S)
+            and np.array_equal(q[2], omega)
+            and np.array_equal(q[3], U)
+        ):
+            self.reused["normal"] += 1
+            return q[4], q[5]
+        A, B = _nystroem_normal(kern, S, L, P, omega, U)
+        self._normal = (P, S, omega, U, A, B)
+        self.formed["normal"] += 1
+        return A, B
+
+    def median_bandwidth(self, S: FloatArray, seed: int) -> float:
+        """:func:`~prioctl.laws.kernels.median_bandwidth` of ``S`` with ``seed``, or the kept
+        one for the same rows."""
+        b = self._bandwidth
+        if b is not None and b[1] == seed and np.array_equal(b[0], S):
+            self.reused["bandwidth"] += 1
+            return b[2]
+        bw = float(median_bandwidth(S, seed))
+        self._bandwidth = (S, seed, bw)
+        self.formed["bandwidth"] += 1
+        return bw
 
 
 NYSTROEM_EIG_CUT = 1.0
