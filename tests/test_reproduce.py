@@ -110,12 +110,15 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
     assert {r["level"] for r in sweep} == {rep["separating_level"]}
 
 
-def test_same_table_for_jobs(tmp_path: Path) -> None:
-    from dataclasses import replace
+def test_same_table_for_jobs(quick: tuple[Path, str], tmp_path: Path) -> None:
+    """The smoke run with one worker gives the table of the module's run with two."""
+    from cli.main import cli
 
-    cfg = StudyConfig.smoke(seconds=2.0, episodes=2)
-    a = reproduce(tmp_path / "a", replace(cfg, jobs=1), log=print)
-    b = reproduce(tmp_path / "b", replace(cfg, jobs=2), log=print)
+    r = CliRunner().invoke(cli, [*reference.QUICK_ARGS, "--jobs", "1", "-o", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    a = json.loads((quick[0] / "table.json").read_text(encoding="utf-8"))
+    b = json.loads((tmp_path / "b" / "table.json").read_text(encoding="utf-8"))
+    assert a["config"]["jobs"] == 2 and b["config"]["jobs"] == 1
     hits = [h for r in a["rows"] for c in r["levels"].values() for h in c["hits"]]
     assert len(set(hits)) > 1, "every episode alike: the comparison could not fail"
     strip = ("wall_time", "config", "phases")
