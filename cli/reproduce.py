@@ -41,7 +41,7 @@ from .scheduler import dask_executor, scheduler_options
     type=click.IntRange(min=1),
     default=None,
     help="The fewest episodes of every linear row and the oracle at each level where the "
-    "rows differ (not saturated) [default: 40; --quick 3].",
+    "rows differ (not saturated) [default: 60; --quick 3].",
 )
 @click.option(
     "--block",
@@ -55,7 +55,7 @@ from .scheduler import dask_executor, scheduler_options
     "--max-episodes",
     type=click.IntRange(min=1),
     default=None,
-    help="The most episodes of a level [default: 60; --quick 3].",
+    help="The most episodes of a level [default: 80; --quick 3].",
 )
 @click.option(
     "--budget",
@@ -63,7 +63,7 @@ from .scheduler import dask_executor, scheduler_options
     default=None,
     help="Episodes per row over all levels, first blocks and floors included (those are "
     "played even past it); more blocks go round robin to the levels where rows differ, up "
-    "to --max-episodes, while the total stays within it [default: 140; --quick 12].",
+    "to --max-episodes, while the total stays within it [default: 200; --quick 12].",
 )
 @click.option(
     "--cap",

@@ -138,10 +138,10 @@ class StudyConfig:
     """
 
     seconds: float = 30.0
-    episodes: int = 40
+    episodes: int = 60
     block: int = 5
-    max_episodes: int = 60
-    budget: int = 140
+    max_episodes: int = 80
+    budget: int = 200
     kernel_episodes: int = 10
     cap: int = 30
     sweep_lams: tuple[float, ...] = (1e-2, 1.0, 1e2, 1e4)
