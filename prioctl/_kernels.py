@@ -596,11 +596,12 @@ def tick_check(buf, u, xdd, lo, hi, sq):
     """The command guard and the closed-loop task error of one tick.
 
     Returns False when u is not within [lo, hi] on every joint (NaN included: the test of
-    ``PrioritizedLaw.in_range``), and then adds nothing; else adds (J u + J̇q̇ − ẍ)² to
+    ``PrioritizedLaw.in_range``; lo, hi of length 0: no test), and then adds nothing; else
+    adds (J u + J̇q̇ − ẍ)² to
     ``sq[0]`` and ẍ² to ``sq[1]`` per task component (M,).
     """
     m, nv, _, _, _, _, _, w, _ = loop_offsets(buf)
-    for j in range(nv):
+    for j in range(lo.shape[0]):  # empty bounds: no guard (the teacher has none)
         if not (u[j] >= lo[j] and u[j] <= hi[j]):
             return False
     jac = w + 3 * m

@@ -395,6 +395,7 @@ class EpisodeTask:
     keep_trajectory: bool = False
     level: str = "calm"
     law: LawBytes | None = None  # the law's bytes (None for the oracle and nullspace)
+    command_margin: float | None = None  # the law's guard margin (not in its file)
 
     def split_shared(self) -> tuple[EpisodeTask, str, LawBytes] | None:
         """(this task without the law's bytes, their content key, the bytes), or None when
@@ -434,7 +435,7 @@ def _setup_key(task: EpisodeTask) -> tuple[object, ...]:
     SHA-256: a re-fitted file is a new controller), the robot check, the preset texts."""
     texts = hashlib.sha256("\0".join((task.preset, task.mjcf, task.scene)).encode()).hexdigest()
     who = task.controller if task.law is None else f"law:{task.law.sha256}"
-    return (who, task.allow_robot_mismatch, texts)
+    return (who, task.command_margin, task.allow_robot_mismatch, texts)
 
 
 def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
@@ -475,6 +476,8 @@ def _episode_setup(task: EpisodeTask) -> tuple[Any, Any]:
                 robot_sha256=ep.robot.sha256,
                 allow_robot_mismatch=task.allow_robot_mismatch,
             )
+            if task.command_margin is not None and task.command_margin != law.command_margin:
+                law.set_command_margin(task.command_margin)  # the caller's guard
             ctrl = LawController(law, ep.stack)
         _CACHE.controllers[key] = ctrl
         while len(_CACHE.controllers) > _CACHE.SIZE:
@@ -713,6 +716,7 @@ def episode_tasks(
             keep_trajectory=keep_trajectory,
             level=lvl.name,
             law=law_bytes,
+            command_margin=None if law is None else float(law.command_margin),
         )
         for k in episodes
     ]
@@ -843,27 +847,59 @@ def preset_digest(preset: Preset) -> str:
     return h.hexdigest()
 
 
-_LAW_BYTES: weakref.WeakKeyDictionary[PrioritizedLaw, tuple[float, bytes]] = (
+_LAW_BYTES: weakref.WeakKeyDictionary[PrioritizedLaw, tuple[str, bytes]] = (
     weakref.WeakKeyDictionary()
 )
+
+
+def _fingerprint(value: object, h: Any) -> None:
+    """Feed everything public that a law (or a part of it) holds into the hash ``h``."""
+    import dataclasses
+
+    if isinstance(value, np.ndarray):
+        h.update(f"{value.dtype.str}{value.shape}".encode())
+        h.update(np.ascontiguousarray(value).tobytes())
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            h.update(f.name.encode())
+            _fingerprint(getattr(value, f.name), h)
+    elif isinstance(value, dict):
+        for k in sorted(value, key=str):
+            h.update(str(k).encode())
+            _fingerprint(value[k], h)
+    elif isinstance(value, list | tuple):
+        h.update(b"(")
+        for v in value:
+            _fingerprint(v, h)
+        h.update(b")")
+    elif hasattr(value, "__dict__") and not isinstance(value, type):
+        for k, v in sorted(vars(value).items()):
+            if not k.startswith("_"):
+                h.update(k.encode())
+                _fingerprint(v, h)
+    else:
+        h.update(repr(value).encode())
 
 
 def law_file_bytes(law: PrioritizedLaw) -> bytes:
     """The bytes of ``law``'s file (``law.save`` into a temporary folder, read back).
 
-    Kept per law object (weakly) with its command margin, the one thing
-    :meth:`~prioctl.laws.law.PrioritizedLaw.set_command_margin` changes in place: a study
-    evaluates each fitted law block after block, and the same bytes (the same SHA-256) let
-    the workers keep the controller they built from them.
+    Kept per law object (weakly) under a digest of everything public it holds (its levels'
+    arrays, order, gains, command range, metadata): a study evaluates each fitted law block
+    after block, and the same bytes (the same SHA-256) let the workers keep the controller
+    they built from them; a law changed in place is saved again.
     """
     import tempfile
 
+    h = hashlib.sha256()
+    _fingerprint(law, h)
+    digest = h.hexdigest()
     kept = _LAW_BYTES.get(law)
-    if kept is not None and kept[0] == law.command_margin:
+    if kept is not None and kept[0] == digest:
         return kept[1]
     with tempfile.TemporaryDirectory() as tmp:
         data = law.save(Path(tmp) / "law.h5").read_bytes()
-    _LAW_BYTES[law] = (law.command_margin, data)
+    _LAW_BYTES[law] = (digest, data)
     return data
 
 

@@ -42,10 +42,8 @@ def _same(a, b) -> None:  # type: ignore[no-untyped-def]
         b.clipped,
     )
     assert a.duration == b.duration
-    for key in ("q", "ball", "racket", "ball_est", "t_hit", "t"):
-        np.testing.assert_allclose(
-            a.trajectory[key], b.trajectory[key], rtol=0, atol=1e-9, err_msg=key
-        )
+    for key in ("q", "ball", "racket", "ball_est", "t_hit", "t"):  # the same arithmetic
+        np.testing.assert_array_equal(a.trajectory[key], b.trajectory[key], err_msg=key)
     # the task error's sums: the same terms, summed in another order (J u by BLAS or not)
     scale = max(np.max(a.desired_sq), 1.0)
     np.testing.assert_allclose(a.desired_sq, b.desired_sq, rtol=1e-12)
@@ -124,3 +122,39 @@ def test_a_dmp_step_in_place_is_the_step(episode: BouncingEpisode) -> None:
         assert np.array_equal(a.x, b.x) and np.array_equal(a.xd, b.xd)
         assert np.array_equal(a.xdd, b.xdd) and a.s == b.s and a.t == b.t
     np.testing.assert_array_equal(kept, before)
+
+
+def test_a_changed_command_margin_reaches_the_fast_path(
+    episode: BouncingEpisode, preset: Preset, default_single: Path
+) -> None:
+    """The guard's limits are read again when the law's margin changes between two runs of
+    one controller (the fast path keeps its buffers per controller)."""
+    law = load_law(default_single)
+    ctrl = LawController(law, episode.stack)
+    kw = {"seed": 0, "episode": 1, "cap": CAP, "keep_trajectory": True}
+    first = episode.run(ctrl, **kw)
+    assert first.end_reason != "law_out_of_range"
+    law.set_command_margin(0.0)  # only the fitted range itself
+    law._lo, law._hi = np.full(law.nv, -2.0), np.full(law.nv, 2.0)
+    ref, fast = episode.run(ctrl, fast=False, **kw), episode.run(ctrl, **kw)
+    assert ref.end_reason == "law_out_of_range"
+    _same(ref, fast)
+
+
+def test_a_law_changed_in_place_is_evaluated_as_it_is_now(default_single: Path) -> None:
+    """``evaluate(law)`` keeps a law object's file bytes between calls, and saves it again
+    when anything it holds changed (here its order's gains), and the margin of its guard
+    travels with the episodes."""
+    from prioctl.evaluation import evaluate, law_file_bytes
+
+    law = load_law(default_single)
+    a = law_file_bytes(law)
+    assert law_file_bytes(law) is a
+    law.kd = law.kd * 2.0
+    assert law_file_bytes(law) != a
+    law.set_command_margin(0.0)  # its fitted range exactly: the first commands leave it
+    narrow = evaluate(law, episodes=2, cap=2, progress=False)
+    law.set_command_margin(1000.0)
+    wide = evaluate(law, episodes=2, cap=2, progress=False)
+    assert [e.end_reason for e in narrow.episodes] == ["law_out_of_range"] * 2
+    assert [e.end_reason for e in wide.episodes] == ["cap"] * 2

@@ -197,17 +197,19 @@ class BouncingEpisode:
         """The fast path's per-tick state for ``controller``, None when it does not apply."""
         if self.sim.state_views() is None or self.robot.site_joint_views is None:
             return None
-        if isinstance(controller, OracleController):
-            if controller.teacher.metric != "identity":
+        # exactly these classes (a subclass may change what a call does)
+        if type(controller) is OracleController:
+            if controller.teacher.metric != "identity" or controller.stack is not self.stack:
                 return None
-        elif not isinstance(controller, LawController):
+        elif type(controller) is not LawController:
             return None
         cache: dict[int, tuple[Controller, _FastTick]] = self.__dict__.setdefault("_fast", {})
-        hit = cache.get(id(controller))
-        if hit is not None and hit[0] is controller:
+        hit = cache.pop(id(controller), None)
+        if hit is not None and hit[0] is controller and hit[1].current(controller):
+            cache[id(controller)] = hit  # the most recently used goes last
             return hit[1]
         out = _FastTick(self, controller)
-        if len(cache) >= 16:  # the oldest goes (dicts keep insertion order)
+        if len(cache) >= 16:  # the least recently used goes (dicts keep insertion order)
             del cache[next(iter(cache))]
         cache[id(controller)] = (controller, out)
         return out
@@ -525,7 +527,8 @@ class _FastTick:
         from prioctl import _kernels as kern
         from prioctl.teacher import PrioritizedTeacher, TeacherLoop
 
-        p, sim, robot = episode.preset, episode.sim, episode.robot
+        sim, robot = episode.sim, episode.robot
+        p = controller.preset if isinstance(controller, OracleController) else episode.preset
         teacher = controller.teacher if isinstance(controller, OracleController) else None
         self.loop = loop = TeacherLoop(
             sim,
@@ -544,15 +547,17 @@ class _FastTick:
         self.q, self.qd = loop.q, loop.qd  # views of the simulation's state
         if isinstance(controller, LawController):
             law = controller.law
+            self._law = law
             # PrioritizedLaw.control_vector's arithmetic on its own arrays: the stacked input
             # v = [ẍ; q̇; q; 1] (filled by the kernel), u = v θ, plus each kernel plan's offset
             self._theta, self._plans = law._theta, tuple(law._plans)
             self.index = np.asarray(controller.index, dtype=np.int64)
             self.lo, self.hi = law._lo, law._hi
         else:
+            self._law = None
             self._theta, self._plans = None, ()
             self.index = np.zeros(0, dtype=np.int64)
-            self.lo, self.hi = np.full(nv, -np.inf), np.full(nv, np.inf)
+            self.lo, self.hi = np.zeros(0), np.zeros(0)  # the teacher's commands: no guard
         self.v = np.empty(self.index.shape[0] + 2 * nv + 1)
         self.dt = sim.control_dt
         self.u: FloatArray = np.zeros(nv)
@@ -571,6 +576,7 @@ class _FastTick:
         self._send = (kern.tick_send, loop._buf, self.xdd, self.lo, self.hi, self.sq)
         self._check = kern.tick_check
         pin = robot._pin
+        self._fresh = sim.rnea_fresh  # RNEA hands back a new array (else it is copied)
         self._physics = (
             pin.rnea,
             robot.model,
@@ -580,6 +586,21 @@ class _FastTick:
             sim.model,
             sim.data,
             sim.substeps,
+        )
+
+    def current(self, controller: Controller) -> bool:
+        """Whether this state still matches ``controller`` (a law's guard limits are replaced,
+        not changed in place, by ``set_command_margin``; so are its parameters)."""
+        law = self._law
+        if law is None:
+            return True
+        assert isinstance(controller, LawController)
+        return (
+            controller.law is law
+            and law._lo is self.lo
+            and law._hi is self.hi
+            and law._theta is self._theta
+            and tuple(law._plans) == self._plans
         )
 
     def observe(self) -> TaskState:
@@ -613,7 +634,9 @@ class _FastTick:
             code = int(sim.step(u, q, qd).clipped)
         else:
             rnea, model, data, ctrl, step, mj_model, mj_data, substeps = self._physics
-            tau = rnea(model, data, q, qd, u)  # = Robot.inverse_dynamics, a new array
+            tau = rnea(model, data, q, qd, u)  # = Robot.inverse_dynamics
+            if not self._fresh:
+                tau = tau.copy()  # clipped in place below
             code = send(buf, u, xdd, lo, hi, sq, tau, ctrl)
             if code < 0:
                 return -1
