@@ -621,3 +621,39 @@ def test_law_save_writes_through_the_file_layer(files: dict[str, Path], tmp_path
     back = load_law(one)
     for a, b in zip(back.levels, law.levels, strict=True):
         np.testing.assert_array_equal(a.dual_coef, b.dual_coef)
+
+
+@pytest.mark.usefixtures("_fork_now")
+@pytest.mark.parametrize("kind", ["demos", "law"])
+def test_an_unreadable_manifest_is_refused_from_the_childs_read_alone(
+    kind: str, files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """When the child's read meets a manifest it cannot use, the caller says so from that
+    read, with the message of its own read, and does not read the manifest again (a read of
+    corrupt HDF5 data that returned in the child may hang in the caller)."""
+    import shutil
+
+    import prioctl.io.integrity as integrity
+
+    path = tmp_path / f"{kind}.h5"
+    shutil.copy(files["demos" if kind == "demos" else "linear"], path)
+    with h5py.File(path, "a") as f:
+        f["integrity"].attrs["algorithm"] = "md5"
+    load = load_demos if kind == "demos" else load_law
+    error = DemosFileError if kind == "demos" else LawFileError
+    with pytest.raises(error) as own:  # the caller's own read, without a child
+        if kind == "demos":
+            load_demos(path, isolate=False)
+        else:
+            load_law(path, isolate=False)
+    assert "/integrity@algorithm: checksums of kind 'md5'" in str(own.value)
+    parent, original = os.getpid(), integrity._read_manifest
+
+    def in_the_child_only(*args: Any, **kwargs: Any) -> Any:
+        assert os.getpid() != parent, "the manifest was read again by the caller"
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(integrity, "_read_manifest", in_the_child_only)
+    with pytest.raises(error) as err:
+        load(path)
+    assert str(err.value) == str(own.value)

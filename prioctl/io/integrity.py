@@ -832,14 +832,25 @@ def crash_test_file(
     every object header, attribute, string and dataset (the bytes every reader of prioctl
     reads, and the same HDF5 operations on them), without checksums."""
 
-    def job() -> None:
+    def job() -> list[str] | None:
         with open_file() as f:
-            checker = Checker(f, data=data)
+            try:
+                checker = Checker(f, data=data)
+            except _BadFileError as exc:  # the caller's own read stops here too
+                return [exc.problem.path, exc.problem.message]
             checker.structure()
             checker.attributes()
             read_all(checker)
+        return None
 
-    return crash_test(job, where=where, error=error, advice=advice)
+    found: list[Any] = []
+    ran = crash_test(job, where=where, error=error, advice=advice, result=found)
+    if found and isinstance(found[0], list) and len(found[0]) == 2:
+        # the checksum manifest cannot be read: say so from the child's read, without
+        # reading it again here (a read of corrupt HDF5 data that came back in the child
+        # may hang in this process: what it does depends on memory the corruption points at)
+        raise_as(Problem(str(found[0][0]), str(found[0][1])), error, where, advice)
+    return ran
 
 
 def crash_test(
@@ -848,11 +859,13 @@ def crash_test(
     where: object,
     error: type[PrioctlError],
     advice: str,
+    result: list[Any] | None = None,
 ) -> bool:
     """Run ``job`` (a whole read of a file) once in a forked child, where that is safe.
 
-    The child's result and errors are dropped: the caller then reads the file in its own
-    process and meets the same errors itself.  A crash (a signal) or a stall of the child
+    The child's errors are dropped: the caller then reads the file in its own process and
+    meets the same errors itself.  What ``job`` returned (plain data, sent as JSON) is
+    appended to ``result`` when given.  A crash (a signal) or a stall of the child
     (no read announced for ``prioctl.io.layout._STALL_SECONDS``) is ``error``, naming the
     member that was being read.
 
@@ -864,15 +877,18 @@ def crash_test(
     if not layout._can_isolate():
         return False
 
-    def child(sink: Any) -> None:
+    def child(sink: Any) -> object:
         global _STEP
         _STEP = lambda path: sink.step("read", path)  # noqa: E731
         warnings.simplefilter("ignore")
         with contextlib.suppress(Exception):  # the caller meets it again, in its process
-            job()
+            return job()
+        return None
 
-    finished, _, _, last, stop = layout._run_child(child, {})
+    finished, _, outcome, last, stop = layout._run_child(child, {})
     if finished:
+        if result is not None and outcome is not None:
+            result.append(outcome)
         return True
     path = last[1] if last is not None else "/"
     if stop.stalled:
