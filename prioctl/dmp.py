@@ -66,7 +66,7 @@ _RK4: Any = None  # prioctl._kernels.dmp_rk4_steps, imported on first use (numba
 
 
 def _load_rk4() -> Any:
-    """``prioctl._kernels.dmp_rk4_steps``, imported once (the first step in place)."""
+    """``prioctl._kernels.dmp_rk4_steps``, imported once (at the first step)."""
     global _RK4
     from prioctl._kernels import dmp_rk4_steps
 
@@ -622,32 +622,9 @@ class DMPRunner:
         """
         if not 0.0 < dt < math.inf:
             raise InvalidParameterError("dt", "DMPRunner.step", "a finite number > 0", dt)
-        from prioctl._kernels import dmp_rk4_steps
-
-        dmp = self.dmp
         n = self._y.shape[1]
         y, k = np.empty((2, n)), np.empty((2, n))
-        self.s = float(
-            dmp_rk4_steps(
-                self._y,
-                self._k,
-                self.s,
-                self.tau,
-                dt / self._nsub,
-                self._nsub,
-                self._d,
-                dmp.neg_widths,
-                dmp.centres,
-                self._weff,
-                self._c1,
-                self._c2,
-                self._kk,
-                self._dd,
-                dmp.needs_shift,
-                y,
-                k,
-            )
-        )
+        self.s = self._rk4_into(dt, y, k)
         y.flags.writeable = False
         k.flags.writeable = False
         self._y, self._k = y, k
@@ -660,15 +637,19 @@ class DMPRunner:
         control loop that keeps none (the fast episode path of
         :class:`~prioctl.sim.bouncing.BouncingEpisode`), which saves two allocations a tick.
         """
-        y, k = self._y, self._k
         if not self._mine:  # arrays handed out by step() or set_goal(): take own copies
-            y, k = y.copy(), k.copy()
-            self._y, self._k = y, k
+            self._y, self._k = self._y.copy(), self._k.copy()
             self._mine = True
+        self.s = self._rk4_into(dt, self._y, self._k)
+        self.t += dt
+
+    def _rk4_into(self, dt: float, y: FloatArray, k: FloatArray) -> float:
+        """The ``substeps`` RK4 steps of ``dt`` from the current state into ``y``, ``k``
+        (which may be the runner's own arrays); returns the phase time reached."""
         dmp = self.dmp
-        self.s = (_RK4 or _load_rk4())(
-            y,
-            k,
+        s: float = (_RK4 or _load_rk4())(
+            self._y,
+            self._k,
             self.s,
             self.tau,
             dt / self._nsub,
@@ -685,7 +666,7 @@ class DMPRunner:
             y,
             k,
         )
-        self.t += dt
+        return s
 
     def step_numpy(self, dt: float) -> None:
         """:meth:`step` in plain NumPy (the reference the compiled kernel is tested against)."""

@@ -324,6 +324,23 @@ def _union_scaler(cols: FloatArray, scaling: str) -> _Scaler:
     return _Scaler(mean, scale, white)
 
 
+def _sample_weights(
+    cost: FloatArray, alpha: float, cfg: FitSettings, name: str
+) -> tuple[FloatArray, float, float]:
+    """The weights ŵ = exp(−α ûᵀNû) of a level's samples (Algorithm 1; α relative: α divided
+    by mean(ûᵀNû)), the α used and that mean; FitError when every weight underflows."""
+    mean_cost = float(np.mean(cost))
+    alpha_used = alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else alpha
+    w: FloatArray = np.exp(-alpha_used * cost)
+    if not np.any(w > 0):
+        raise FitError(
+            f"level {name!r}: every weight exp(-alpha * cost) underflowed to 0"
+            f" (alpha {alpha_used:g}); "
+            "use a smaller --alpha or --alpha-mode relative"
+        )
+    return w, alpha_used, mean_cost
+
+
 def _fit_level(
     problem: _Problem,
     name: str,
@@ -354,15 +371,7 @@ def _fit_level(
         raise FitError(
             f"{where} has {n} samples, fewer than its {dim} features; record longer demonstrations"
         )
-    mean_cost = float(np.mean(cost))
-    alpha_used = alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else alpha
-    w = np.exp(-alpha_used * cost)
-    if not np.any(w > 0):
-        raise FitError(
-            f"level {name!r}: every weight exp(-alpha * cost) underflowed to 0"
-            f" (alpha {alpha_used:g}); "
-            "use a smaller --alpha or --alpha-mode relative"
-        )
+    w, alpha_used, mean_cost = _sample_weights(cost, alpha, cfg, name)
     sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
     z = (phi - sc.mean) / sc.scale
     if sc.whitening is not None:
@@ -558,15 +567,7 @@ def _weighted(
     ΦᵀŴΦ and ΦᵀŴÛ (rwr; crkr: the weights 1/c of its primal form)."""
     from prioctl.laws.cholesky import normal_equations
 
-    mean_cost = float(np.mean(cost))
-    alpha_used = alpha / mean_cost if cfg.alpha_mode == "relative" and mean_cost > 0 else alpha
-    w = np.exp(-alpha_used * cost)
-    if not np.any(w > 0):
-        raise FitError(
-            f"level {name!r}: every weight exp(-alpha * cost) underflowed to 0"
-            f" (alpha {alpha_used:g}); "
-            "use a smaller --alpha or --alpha-mode relative"
-        )
+    w, alpha_used, mean_cost = _sample_weights(cost, alpha, cfg, name)
     sw = w
     if cfg.regularizer == "crkr":
         floor = 1e-12 * max(float(np.max(cost)), 1e-300)
