@@ -513,25 +513,12 @@ def ridge_from_normal(
     a :class:`NumericalWarning`.  ``weighted()`` gives (W^½Φ, W^½U) for that fallback only,
     so a caller that shares ``gram`` over λ need not keep them.
     """
-    from scipy.linalg import lapack
-
     d = gram.shape[0]
     A = gram.copy()
     A.flat[:: d + 1] += lam
-    if np.isfinite(A).all():
-        c, info = lapack.dpotrf(A, lower=1, clean=0)
-        if info == 0:
-            anorm = float(np.abs(A).sum(axis=0).max())  # 1-norm
-            rcond, _ = lapack.dpocon(c, anorm, uplo="L")
-            if rcond >= RCOND_MIN:
-                theta, _ = lapack.dpotrs(c, rhs, lower=1)
-                if np.isfinite(theta).all():
-                    return np.asarray(theta)
-        else:
-            rcond = 0.0
-        reason = f"reciprocal condition number {rcond:.2g}" if info == 0 else "singular"
-    else:
-        reason = "overflow"
+    theta, reason = cho_solve_checked(A, rhs)
+    if theta is not None:
+        return theta
     warnings.warn(
         f"The {d}×{d} normal matrix ΦᵀWΦ + λI is {reason} (λ = {lam:g}); solving by SVD"
         + (" (minimum-norm least squares)." if lam == 0 else "."),
@@ -540,6 +527,27 @@ def ridge_from_normal(
     )
     Xw, Yw = weighted()
     return svd_ridge(Xw, Yw, lam)
+
+
+def cho_solve_checked(A: FloatArray, B: FloatArray) -> tuple[FloatArray | None, str]:
+    """X with A X = B for a symmetric A by Cholesky (LAPACK ``dpotrf``/``dpotrs``), when A
+    is finite and positive definite, its reciprocal condition number (``dpocon``, 1-norm) is
+    at least :data:`RCOND_MIN` and X is finite: (X, ""); else (None, why not: ``overflow``,
+    ``singular`` or the condition number), for the caller's fallback."""
+    from scipy.linalg import lapack
+
+    if not np.isfinite(A).all():
+        return None, "overflow"
+    c, info = lapack.dpotrf(A, lower=1, clean=0)
+    if info != 0:
+        return None, "singular"
+    anorm = float(np.abs(A).sum(axis=0).max())  # 1-norm
+    rcond, _ = lapack.dpocon(c, anorm, uplo="L")
+    if rcond >= RCOND_MIN:
+        X, _ = lapack.dpotrs(c, B, lower=1)
+        if np.isfinite(X).all():
+            return np.asarray(X), ""
+    return None, f"reciprocal condition number {rcond:.2g}"
 
 
 def svd_ridge(Xw: FloatArray, Yw: FloatArray, lam: float) -> FloatArray:

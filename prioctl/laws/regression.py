@@ -26,7 +26,6 @@ from typing import Any, Self
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg
-from scipy.linalg import lapack
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_array, check_consistent_length, check_is_fitted
 
@@ -37,12 +36,12 @@ except ImportError:  # pragma: no cover - older scikit-learn
 
 from prioctl.errors import InvalidParameterError, PrioctlError
 from prioctl.laws.cholesky import (
-    RCOND_MIN,
     NotPositiveDefiniteError,
     NumericalWarning,
     blas_single_thread,
     check_memory,
     cho_factor_inplace,
+    cho_solve_checked,
     cho_solve_inplace,
     normal_equations,
     ridge_from_normal,
@@ -576,19 +575,10 @@ def _sym_solve(A: FloatArray, B: FloatArray, lam: float) -> FloatArray:
     λ already on its diagonal): Cholesky, else (singular or badly conditioned) the
     eigendecomposition's pseudo-inverse with a :class:`NumericalWarning`."""
     r = A.shape[0]
-    if np.isfinite(A).all():
-        c, info = lapack.dpotrf(A, lower=1, clean=0)
-        if info == 0:
-            anorm = float(np.abs(A).sum(axis=0).max())
-            rcond, _ = lapack.dpocon(c, anorm, uplo="L")
-            if rcond >= RCOND_MIN:
-                X, _ = lapack.dpotrs(c, B, lower=1)
-                if np.isfinite(X).all():
-                    return np.asarray(X)
-        else:
-            rcond = 0.0
-        reason = f"reciprocal condition number {rcond:.2g}" if info == 0 else "singular"
-    else:
+    X, reason = cho_solve_checked(A, B)
+    if X is not None:
+        return X
+    if reason == "overflow":
         raise NonFiniteInputError("the Nyström normal matrix", 0, "NystroemKernelRidge.fit")
     warnings.warn(
         f"The {r}×{r} Nyström normal matrix FᵀΩF + λI is {reason} (λ = {lam:g}); solving by "
