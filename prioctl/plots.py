@@ -49,7 +49,7 @@ def _err(c: dict[str, Any] | Any) -> tuple[float, float, float]:
 
 def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
     """Bars of Table I: ours (95 % interval) beside the paper's (± std): ours pooled over
-    the ladder against the paper's simulation, ours at the mismatch level against its real
+    the ladder against the paper's simulation, ours at the real-robot level against its real
     robot; ours on the left axis, the paper's on the right (other ranges)."""
     plt = _plt()
     primary = rep.get("primary_model", "linear")
@@ -58,7 +58,7 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
     x = np.arange(len(rows))
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.6), constrained_layout=True)
     pooled = rep["pooled"]["rows"]
-    mism = rep["mismatch_level"]
+    mism = rep.get("real_level", rep.get("mismatch_level", "real"))  # older reports: mismatch
     cols = (
         (
             [pooled[r["row"]] for r in rows],
@@ -215,7 +215,7 @@ def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) ->
 
 def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathLike[str]) -> None:
     """Hits over the levels of difficulty for every row (95 % intervals): the ladder as
-    lines, the levels off the ladder (mismatch) as separate points."""
+    lines, the levels off the ladder (the real-robot level) as separate points."""
     from prioctl.preset import load_preset
 
     plt = _plt()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -122,6 +122,19 @@ class DisturbanceLevel:
             disturbed alike.)
         delay: actuation delay [control periods]: the torque computed at tick k acts at
             tick k + delay.
+        encoder_resolution: the joint encoders' counts per joint revolution, one per joint
+            (None: the controller reads exact joint positions).  The controller sees
+            q̂ = Δ·round(q / Δ), Δ = 2π / counts (:func:`prioctl.sim.sensing.quantize`).
+        velocity_filter: the corner frequency ω_p [rad/s] of the first-order low-pass
+            filter on the backward difference of the measured positions that estimates the
+            joint velocities the controller sees (None: it reads the simulation's exact
+            q̇).  Its lag is part of the effect (:class:`prioctl.sim.sensing.JointSensor`).
+        torque_noise: the standard deviation of a Gaussian torque added to every joint's
+            applied torque, held for one control period, stated as the acceleration it
+            causes [rad/s²]: joint k gets torque_noise × M_kk(q₀) N m.
+        effects: the robot-side effects switched on (names of :data:`EFFECTS`); None:
+            every effect whose size is given.  An effect whose size is declared but whose
+            name is left out is off, so one switch turns an effect off and keeps its size.
     """
 
     name: str
@@ -135,22 +148,68 @@ class DisturbanceLevel:
     damping: float = 0.0
     friction: float = 0.0
     delay: int = 0
+    encoder_resolution: tuple[float, ...] | None = None
+    velocity_filter: float | None = None
+    torque_noise: float = 0.0
+    effects: frozenset[str] | None = None
 
     @property
     def per_hit(self) -> bool:
         """Whether the level disturbs each hit."""
         return self.tilt > 0 or self.restitution is not None
 
+    def declared(self, effect: str) -> bool:
+        """Whether the level gives a size for ``effect`` (one of :data:`EFFECTS`)."""
+        value = getattr(self, EFFECTS[effect])
+        return value is not None and value is not False and value != 0
+
+    def on(self, effect: str) -> bool:
+        """Whether ``effect`` (one of :data:`EFFECTS`) acts in this level: its size is
+        given and, when the level lists its ``effects``, its name is listed."""
+        if effect not in EFFECTS:
+            raise UnknownNameError("effect", effect, EFFECTS)
+        return self.declared(effect) and (self.effects is None or effect in self.effects)
+
+    def with_effects(
+        self, effects: set[str] | frozenset[str] | tuple[str, ...]
+    ) -> DisturbanceLevel:
+        """This level with only ``effects`` switched on (their sizes as declared), e.g. one
+        effect alone for an ablation.  An effect without a declared size is refused."""
+        for e in effects:
+            if e not in EFFECTS:
+                raise UnknownNameError("effect", e, EFFECTS, where=f"level {self.name!r}")
+            if not self.declared(e):
+                raise PresetError(
+                    f"level {self.name!r}: effect {e!r} has no size ({EFFECTS[e]} is not given)"
+                )
+        return replace(self, effects=frozenset(effects))
+
     @property
     def mismatch(self) -> bool:
-        """Whether the simulated robot differs from the controller's model."""
-        return (
-            self.mass_error is not None
-            or self.inertia_error is not None
-            or self.damping > 0
-            or self.friction > 0
-            or self.delay > 0
-        )
+        """Whether the simulated robot or its actuation differs from the controller's model
+        (model error, damping, friction, delay, torque noise)."""
+        return any(self.on(e) for e in _ROBOT_EFFECTS)
+
+    @property
+    def sensing(self) -> bool:
+        """Whether the controller reads estimated joint states (encoder quantization, a
+        velocity filter) instead of the simulation's exact ones."""
+        return self.on("encoder") or self.on("velocity_filter")
+
+
+EFFECTS: dict[str, str] = {
+    "mass_error": "mass_error",
+    "inertia_error": "inertia_error",
+    "damping": "damping",
+    "friction": "friction",
+    "delay": "delay",
+    "torque_noise": "torque_noise",
+    "encoder": "encoder_resolution",
+    "velocity_filter": "velocity_filter",
+}
+"""The robot-side effects a level can switch on (``effects = [...]``), each with the level
+key that gives its size."""
+_ROBOT_EFFECTS = ("mass_error", "inertia_error", "damping", "friction", "delay", "torque_noise")
 
 
 CALM = DisturbanceLevel("calm", "the [eval] settings as they are: no disturbance")
@@ -395,7 +454,7 @@ def _parse_record(doc: dict[str, Any], where: str) -> RecordDefaults:
     )
 
 
-def _parse_eval(doc: dict[str, Any], where: str, period: float) -> EvalSettings:
+def _parse_eval(doc: dict[str, Any], where: str, period: float, nq: int = 0) -> EvalSettings:
     w = f"{where} [eval]"
     ev = doc.get("eval", {})
     if not isinstance(ev, dict):
@@ -411,7 +470,7 @@ def _parse_eval(doc: dict[str, Any], where: str, period: float) -> EvalSettings:
     rest = float(ev.get("restitution", 0.855))
     if not 0 < rest <= 1:
         raise PresetError(f"{w}.restitution: must be in (0, 1], got {rest}")
-    levels = _parse_levels(ev, where, period)
+    levels = _parse_levels(ev, where, period, nq)
     raw_ladder = ev.get("ladder", ["calm"])
     if not (
         isinstance(raw_ladder, list) and raw_ladder and all(isinstance(x, str) for x in raw_ladder)
@@ -458,6 +517,11 @@ _LEVEL_KEYS = (
     "damping",
     "friction",
     "delay",
+    "encoder_resolution",
+    "velocity_filter",
+    "torque_noise",
+    "effects",
+    "base",
 )
 
 
@@ -501,7 +565,40 @@ def _level_range(
     return a, b
 
 
-def _parse_level(name: str, t: Any, where: str, period: float) -> DisturbanceLevel:
+def _encoder(t: dict[str, Any], w: str, nq: int) -> tuple[float, ...] | None:
+    """``encoder_resolution``: counts per joint revolution, one number or one per joint."""
+    if "encoder_resolution" not in t:
+        return None
+    v = t["encoder_resolution"]
+    items = v if isinstance(v, list) else [v]
+    ok = items and all(isinstance(x, int | float) and not isinstance(x, bool) for x in items)
+    if not ok or len(items) not in (1, nq):
+        raise PresetError(
+            f"{w}.encoder_resolution: expected one number or {nq} of them (counts per joint "
+            f"revolution), got {v!r}"
+        )
+    counts = [float(x) for x in items]
+    if not all(np.isfinite(c) and c > 0 for c in counts):
+        raise PresetError(
+            f"{w}.encoder_resolution: counts per joint revolution must be finite and > 0, got {v!r}"
+        )
+    return tuple(counts * nq if len(counts) == 1 else counts)
+
+
+def _effects(t: dict[str, Any], w: str) -> frozenset[str] | None:
+    """``effects``: the names of the robot-side effects switched on (None: not given)."""
+    if "effects" not in t:
+        return None
+    v = t["effects"]
+    if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+        raise PresetError(f"{w}.effects: expected a list of effect names, got {v!r}")
+    for e in v:
+        if e not in EFFECTS:
+            raise UnknownNameError("effect", e, EFFECTS, where=f"{w}.effects")
+    return frozenset(v)
+
+
+def _parse_level(name: str, t: Any, where: str, period: float, nq: int = 0) -> DisturbanceLevel:
     w = f"{where} [eval.levels.{name}]"
     if not isinstance(t, dict):
         raise PresetError(f"{w}: expected a table")
@@ -521,7 +618,7 @@ def _parse_level(name: str, t: Any, where: str, period: float) -> DisturbanceLev
             f"{w}.latency: {latency:g} s is not a whole number of control periods; use a "
             f"multiple of {period:g} s"
         )
-    return DisturbanceLevel(
+    level = DisturbanceLevel(
         name=name,
         description=desc,
         camera_noise=_level_number(t, "camera_noise", w, strict=True),
@@ -533,17 +630,53 @@ def _parse_level(name: str, t: Any, where: str, period: float) -> DisturbanceLev
         damping=_level_number(t, "damping", w) or 0.0,
         friction=_level_number(t, "friction", w) or 0.0,
         delay=delay,
+        encoder_resolution=_encoder(t, w, nq),
+        velocity_filter=_level_number(t, "velocity_filter", w, strict=True),
+        torque_noise=_level_number(t, "torque_noise", w) or 0.0,
+        effects=_effects(t, w),
     )
+    if level.effects is not None:
+        for e in sorted(level.effects):
+            if not level.declared(e):
+                raise PresetError(
+                    f"{w}.effects: effect {e!r} is switched on but has no size: give {EFFECTS[e]}"
+                )
+    return level
 
 
-def _parse_levels(ev: dict[str, Any], where: str, period: float) -> dict[str, DisturbanceLevel]:
+def _merged_table(
+    name: str, tables: dict[str, Any], where: str, seen: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """A level's table with the keys it leaves out taken from its ``base`` level (which may
+    have a base of its own); its description is its own."""
+    t = tables[name]
+    w = f"{where} [eval.levels.{name}]"
+    if not isinstance(t, dict) or "base" not in t:
+        return t
+    base = t["base"]
+    if not isinstance(base, str):
+        raise PresetError(f"{w}.base: expected a level name, got {base!r}")
+    if base == name or base in seen:
+        raise PresetError(f"{w}.base: the levels {' -> '.join((*seen, name, base))} form a cycle")
+    if base not in tables:
+        raise UnknownNameError("evaluation level", base, tables, where=f"{w}.base")
+    merged = dict(_merged_table(base, tables, where, (*seen, name)))
+    merged.pop("description", None)
+    merged.update({k: v for k, v in t.items() if k != "base"})
+    return merged
+
+
+def _parse_levels(
+    ev: dict[str, Any], where: str, period: float, nq: int = 0
+) -> dict[str, DisturbanceLevel]:
     """The ``[eval.levels.NAME]`` tables; ``calm`` (no disturbance) is always there."""
     tables = ev.get("levels", {})
     if not isinstance(tables, dict):
         raise PresetError(f"{where} [eval.levels]: expected a table of levels")
     out: dict[str, DisturbanceLevel] = {"calm": CALM}
-    for name, t in tables.items():
-        out[str(name)] = _parse_level(str(name), t, where, period)
+    for name in tables:
+        t = _merged_table(str(name), tables, where)
+        out[str(name)] = _parse_level(str(name), t, where, period, nq)
     return out
 
 
@@ -633,7 +766,7 @@ def _parse(
         ball_body=str(ball.get("body", "ball")),
         ball_radius=float(ball.get("radius", 0.02)),
         record=_parse_record(doc, w),
-        evaluation=_parse_eval(doc, w, 1.0 / rate),
+        evaluation=_parse_eval(doc, w, 1.0 / rate, n),
         embedded_mjcf=mjcf_text,
         embedded_scene=scene_text,
     )

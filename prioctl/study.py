@@ -3,7 +3,7 @@
 Records the three primitives of the bouncing preset, fits the six priority orders and the
 single model (linear, the paper's rows; the ``linear+rbf`` kernel law as extra rows), and
 plays every row and the analytic teacher (the oracle) at **every level** of the preset's
-ladder and at ``mismatch`` (the real-robot column), on the same seeded episodes: episode k
+ladder and at ``real`` (the real-robot column), on the same seeded episodes: episode k
 of a level is the same throw, ball and camera noise for every row (common random numbers).
 
 Episodes come in blocks (:func:`allocate`).  The first block of every level is played by
@@ -77,7 +77,7 @@ PAPER_REAL: dict[str, tuple[float, float]] = {
 PAPER_BEAT_SINGLE = 4
 """Sect. IV: "all but two prioritized control laws work significantly better" than the
 single model (the finding holds when at least this many of ours beat it)."""
-MISMATCH = "mismatch"
+REAL = "real"  # the real-robot column: the level beside the ladder that the study plays
 OUTPUT_NAMES: tuple[str, ...] = (
     "table.md", "table.json", "table.csv", "table.png", "sweep.png", "sweep.csv",
     "levels.png", "levels.csv", "survival.png", "ranks.png", "demos.h5", "laws",
@@ -652,9 +652,9 @@ def reproduce(
 
     ev = load_preset("bouncing").evaluation
     ladder = list(ev.ladder)
-    levels = [*ladder, *(n for n in ev.levels if n not in ladder)]
-    if MISMATCH not in levels:
-        raise InvalidParameterError("preset", "reproduce", f"a level named {MISMATCH!r}", levels)
+    if REAL not in ev.levels:
+        raise InvalidParameterError("preset", "reproduce", f"a level named {REAL!r}", ev.levels)
+    levels = [*ladder, REAL]
     with staged_folder(final) as root:
         report = _run(cfg, root, levels, ladder, progress, stamp, t0, executor)
     stamp(f"wrote {final}/: table.md, table.json, table.csv, *.png, levels.csv, sweep.csv")
@@ -924,7 +924,7 @@ def _report(
         "primary_model": primary,
         "levels": levels,
         "ladder": ladder,
-        "mismatch_level": MISMATCH,
+        "real_level": REAL,
         "saturated": list(alloc.saturated),
         "episodes_per_level": dict(alloc.played),
         "blocks_played": [list(b) for b in alloc.order],
@@ -990,7 +990,7 @@ def table_markdown(rep: dict[str, Any]) -> str:
         "Cells: mean hits [95 % bootstrap interval] · per-hit miss rate (misses ÷ hits "
         "attempted; the cap censors hits, not this rate). The paper's columns are Kober & "
         "Peters 2012, Table I (no cap; their simulator and robot; mean ± std): our numbers "
-        f"are in another range and are compared by rank, not value. {MISMATCH} is our "
+        f"are in another range and are compared by rank, not value. {REAL} is our "
         "real-robot column.",
         "",
         "| row | " + " | ".join(levels) + " | paper (simulation) | paper (real robot) | λ |",

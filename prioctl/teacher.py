@@ -294,6 +294,9 @@ class TeacherLoop:
         stack: the task spaces in priority order.
         teacher: the prioritized teacher.
         q0, kp_null, kd_null: the null-space control's posture and gains, (nv,) or scalars.
+        state: (q, q̇) arrays to read the robot's state from instead of the simulation's
+            (e.g. a :class:`~prioctl.sim.sensing.JointSensor`'s outputs, which the caller
+            updates before each :meth:`observe`); None: the simulation's own state.
     """
 
     def __init__(
@@ -304,6 +307,8 @@ class TeacherLoop:
         q0: ArrayLike,
         kp_null: ArrayLike,
         kd_null: ArrayLike,
+        *,
+        state: tuple[FloatArray, FloatArray] | None = None,
     ) -> None:
         import mujoco
 
@@ -338,7 +343,7 @@ class TeacherLoop:
         self._state: TaskState | None = None
         self._u = buf[o + nv : o + 2 * nv]
         self.u0: FloatArray = buf[o : o + nv]
-        self._live = sim.state_views()
+        self._live = state if state is not None else sim.state_views()
         self.q: FloatArray = np.zeros(nv)
         self.qd: FloatArray = np.zeros(nv)
         if self._live is not None:
@@ -411,7 +416,7 @@ class TeacherLoop:
         :meth:`Simulation.step` does (and calls it with an actuation delay), with the RNEA
         output clipped and written to the controls in one compiled call."""
         sim = self.sim
-        if sim.delay > 0 or self._live is None or not sim.rnea_fresh:
+        if sim.actuation_effects or self._live is None or not sim.rnea_fresh:
             return sim.step(u, self.q, self.qd)
         rnea, model, data, clip, buf, ctrl = self._apply
         tau = rnea(model, data, self.q, self.qd, u)  # = Robot.inverse_dynamics, a new array

@@ -62,7 +62,7 @@ def test_table_json_rows(quick: tuple[Path, str]) -> None:
     assert [r["row"] for r in rep["rows"] if r["model"] == "oracle"] == ["oracle"]
     cfg = rep["config"]
     levels = rep["levels"]
-    assert set(rep["ladder"]) < set(levels) and "mismatch" in levels
+    assert set(rep["ladder"]) < set(levels) and "real" in levels and "mismatch" not in levels
     for r in rep["rows"]:
         assert r["hyperparameters"]
         for lv in levels:  # every row at every level: the per-episode hits are kept

@@ -23,7 +23,12 @@ add, with their own streams so that episode k of a level is the same for every c
   this is the identity;
 - observation latency and another camera noise;
 - a robot that differs from the controller's model (``default_rng([seed, k, 3])``): link
-  masses and inertias, joint damping and friction, actuation delay (``Simulation.set_mismatch``).
+  masses and inertias, joint damping and friction, actuation delay (``Simulation.set_mismatch``);
+  torque noise (``default_rng([seed, k, 4])``, one draw per control period);
+- a controller that reads its joints as a real robot's does (:mod:`prioctl.sim.sensing`):
+  encoder-quantized positions and velocities estimated from them by a filtered difference.
+  The computed torque, the law and the task rows all see the estimate; the physics, the
+  hits and the ball's disturbances use the true state.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ if TYPE_CHECKING:
     from prioctl.dmp import DMPRunner
     from prioctl.preset import DisturbanceLevel, Preset
     from prioctl.robot import Robot
+    from prioctl.sim.sensing import JointSensor
     from prioctl.sim.stepper import Simulation
     from prioctl.tasks import TaskStack, TaskState
 
@@ -159,6 +165,9 @@ class BouncingEpisode:
         from prioctl.tasks import COMPONENTS  # the order of [racket position; normal]
 
         self._goal_index = np.array([COMPONENTS.index(c) for c in comps], dtype=np.intp)
+        from prioctl.sim.sensing import JointSensor
+
+        self.sensor = JointSensor(nv, self.sim.control_dt)  # configured per level by run()
 
     def _racket_half_thickness(self) -> float:
         m = self.sim.model
@@ -193,8 +202,9 @@ class BouncingEpisode:
         g, gd = self._goals(plan)
         return self.dmp.start(st.x, g, gd, duration=max(plan.t_hit - t, 0.05), yd0=st.xd)
 
-    def _fast_tick(self, controller: Controller) -> _FastTick | None:
-        """The fast path's per-tick state for ``controller``, None when it does not apply."""
+    def _fast_tick(self, controller: Controller, sensed: bool = False) -> _FastTick | None:
+        """The fast path's per-tick state for ``controller`` (reading :attr:`sensor`'s
+        estimate with ``sensed``), None when it does not apply."""
         if self.sim.state_views() is None or self.robot.site_joint_views is None:
             return None
         # exactly these classes (a subclass may change what a call does)
@@ -203,15 +213,18 @@ class BouncingEpisode:
                 return None
         elif type(controller) is not LawController:
             return None
-        cache: dict[int, tuple[Controller, _FastTick]] = self.__dict__.setdefault("_fast", {})
-        hit = cache.pop(id(controller), None)
+        cache: dict[tuple[int, bool], tuple[Controller, _FastTick]] = self.__dict__.setdefault(
+            "_fast", {}
+        )
+        key = (id(controller), sensed)
+        hit = cache.pop(key, None)
         if hit is not None and hit[0] is controller and hit[1].current(controller):
-            cache[id(controller)] = hit  # the most recently used goes last
+            cache[key] = hit  # the most recently used goes last
             return hit[1]
-        out = _FastTick(self, controller)
+        out = _FastTick(self, controller, self.sensor if sensed else None)
         if len(cache) >= 16:  # the least recently used goes (dicts keep insertion order)
             del cache[next(iter(cache))]
-        cache[id(controller)] = (controller, out)
+        cache[key] = (controller, out)
         return out
 
     # -- the episode ------------------------------------------------------------------------
@@ -249,13 +262,23 @@ class BouncingEpisode:
             return out
 
         diag = np.diag(self.robot.mass_matrix(self.preset.q0))  # [kg m²] per joint at q₀
+        noise = level.torque_noise * diag if level.on("torque_noise") else None
         self.sim.set_mismatch(
-            mass_factor=factors(level.mass_error),
-            inertia_factor=factors(level.inertia_error),
-            damping=level.damping * diag,
-            friction=level.friction * diag,
-            delay=level.delay,
+            mass_factor=factors(level.mass_error if level.on("mass_error") else None),
+            inertia_factor=factors(level.inertia_error if level.on("inertia_error") else None),
+            damping=level.damping * diag if level.on("damping") else 0.0,
+            friction=level.friction * diag if level.on("friction") else 0.0,
+            delay=level.delay if level.on("delay") else 0,
+            torque_noise=noise,
+            rng=np.random.default_rng([seed, episode, 4]) if noise is not None else None,
         )
+
+    def _sensing(self, level: DisturbanceLevel) -> bool:
+        """Configure :attr:`sensor` for a level; whether the controller reads its estimate."""
+        counts = level.encoder_resolution if level.on("encoder") else None
+        omega = level.velocity_filter if level.on("velocity_filter") else None
+        self.sensor.configure(counts, omega)
+        return self.sensor.active
 
     def _kick(self, draw: tuple[float, float, float], level: DisturbanceLevel) -> None:
         """Apply one hit's disturbance to the ball that just left the racket.
@@ -319,6 +342,10 @@ class BouncingEpisode:
         hit_rng = np.random.default_rng([seed, episode, 2])
         self._mismatch(lvl, seed, episode)
         sim.reset(self.preset.q0, np.zeros(robot.nv), ball_pos=pos, ball_vel=vel)
+        sensed = self._sensing(lvl)
+        sensor = self.sensor if sensed else None
+        if sensor is not None:
+            sensor.reset(sim.q)
         sigma = ev.camera_noise if lvl.camera_noise is None else lvl.camera_noise
         kf = BallKalmanFilter(sigma)
         dt = sim.control_dt
@@ -336,7 +363,8 @@ class BouncingEpisode:
         sq_task = np.zeros(self.stack.dim)  # Σ (J u + J̇q̇ − ẍ)², Σ ẍ² per component
         sq_desired = np.zeros(self.stack.dim)
         cam_every = max(1, round(1.0 / (ev.camera_rate * dt)))
-        st = self.stack.evaluate_kinematics(robot.site_kinematics(sim.q, sim.qd))
+        q, qd = (sim.q, sim.qd) if sensor is None else (sensor.q.copy(), sensor.qd.copy())
+        st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
         runner = self._start(st, None, 0.0)
         kp, kd = self.kp, self.kd
         plan: HitPlan | None = None
@@ -357,7 +385,7 @@ class BouncingEpisode:
         )
         site = int(sim.model.site(self.preset.site).id) if keep_trajectory else -1
         guard = getattr(controller, "in_range", None)  # a learned law's command check
-        core = self._fast_tick(controller) if fast is not False else None
+        core = self._fast_tick(controller, sensed) if fast is not False else None
         if fast and core is None:
             from prioctl.errors import InvalidParameterError
 
@@ -378,10 +406,13 @@ class BouncingEpisode:
             t = k * dt
             if core is None:
                 q, qd = sim.q, sim.qd
+                q_true = q
+                if sensor is not None:  # what the controller reads of its joints
+                    q, qd = (a.copy() for a in sensor.update(q, qd))
                 st = self.stack.evaluate_kinematics(robot.site_kinematics(q, qd))
             else:
                 st = core.observe()
-                q = core.q
+                q = q_true = core.q
             if plan is not None and t >= plan.t_hit and not from_model:
                 # the hit is due: plan the next bounce from the model's outgoing ball
                 p, v = strat.after_hit(plan)
@@ -435,7 +466,7 @@ class BouncingEpisode:
                 runner.step(dt)
             else:
                 if traj is not None:
-                    q = q.copy()  # a view of the state the step overwrites
+                    q_true = sim.q  # a copy of the true state, which the step overwrites
                 code = core.act(runner)
                 if code < 0:
                     reason = "law_out_of_range"
@@ -444,7 +475,7 @@ class BouncingEpisode:
             k += 1
             if traj is not None:
                 traj["t"].append(t)
-                traj["q"].append(q)
+                traj["q"].append(q_true)
                 traj["ball"].append(ball_p.copy())
                 traj["ball_est"].append(kf.state(t)[0] if kf.ready else np.full(3, np.nan))
                 traj["racket"].append(sim.data.site_xpos[site].copy())
@@ -520,7 +551,10 @@ class _FastTick:
     """
 
     def __init__(
-        self, episode: BouncingEpisode, controller: LawController | OracleController
+        self,
+        episode: BouncingEpisode,
+        controller: LawController | OracleController,
+        sensor: JointSensor | None = None,
     ) -> None:
         import mujoco
 
@@ -537,9 +571,14 @@ class _FastTick:
             p.q0,
             p.kp_null,
             p.kd_null,
+            state=None if sensor is None else (sensor.q, sensor.qd),
         )
         assert loop._observe_fast is not None  # _fast_tick checked what it needs
         self.sim = sim
+        # with a sensor, each tick first reads the joints (the true state's views) into it
+        live = sim.state_views()
+        assert live is not None
+        self._sense = None if sensor is None else (sensor.update, *live)
         m, nv = episode.stack.dim, robot.nv
         self.kp, self.kd = episode.kp, episode.kd
         self.xdd = np.zeros(m)
@@ -605,6 +644,9 @@ class _FastTick:
 
     def observe(self) -> TaskState:
         """The task rows at the simulation's state (:meth:`TeacherLoop.observe`)."""
+        if self._sense is not None:
+            update, q_true, qd_true = self._sense
+            update(q_true, qd_true)
         fk, jacobians, model, data, q, qd, zero, rows, args = self._observe
         fk(model, data, q, qd, zero)
         jacobians(model, data)
@@ -628,7 +670,7 @@ class _FastTick:
         self.u = u
         send, buf, xdd, lo, hi, sq = self._send
         sim = self.sim
-        if sim.delay > 0:  # the delay's queue lives in Simulation.step
+        if sim.actuation_effects:  # the delay's queue and the noise live in Simulation.step
             if not self._check(buf, u, xdd, lo, hi, sq):
                 return -1
             code = int(sim.step(u, q, qd).clipped)

@@ -145,6 +145,8 @@ class Simulation:
             m.dof_frictionloss.copy(),
         )
         self.delay = 0  # [control periods] of actuation delay
+        self.torque_noise: FloatArray | None = None  # (nv,) [N m] standard deviations
+        self._noise_rng: np.random.Generator | None = None
         self._queue: deque[FloatArray] = deque()
         self.mismatched = False
         self._ball_geoms = (
@@ -219,6 +221,8 @@ class Simulation:
         damping: FloatArray | float = 0.0,
         friction: FloatArray | float = 0.0,
         delay: int = 0,
+        torque_noise: FloatArray | None = None,
+        rng: np.random.Generator | None = None,
     ) -> None:
         """Make the simulated robot differ from the Pinocchio model that computes torques.
 
@@ -233,8 +237,17 @@ class Simulation:
             friction: Coulomb friction added to each robot joint's (MuJoCo
                 ``frictionloss``) [N m], (nv,) or one value.
             delay: actuation delay [control periods].
+            torque_noise: per joint (nv,), the standard deviation [N m] of a Gaussian
+                torque added to the applied (clipped) torque, drawn anew every control
+                period from ``rng`` (None: no noise).
+            rng: the generator of the torque noise (needed with ``torque_noise``).
         """
         self.clear_mismatch()
+        if torque_noise is not None:
+            if rng is None:
+                raise ValueError("set_mismatch: torque_noise needs its rng")
+            self.torque_noise = np.asarray(torque_noise, dtype=float).copy()
+            self._noise_rng = rng
         m = self.model
         b = self.link_bodies
         if mass_factor is not None:
@@ -258,6 +271,8 @@ class Simulation:
         m.dof_damping[:] = self._nominal[2]
         m.dof_frictionloss[:] = self._nominal[3]
         self.delay = 0
+        self.torque_noise = None
+        self._noise_rng = None
         self._queue.clear()
         self._mj.mj_setConst(m, self.data)
         self.mismatched = False
@@ -296,6 +311,12 @@ class Simulation:
         return pos, vel
 
     # -- stepping -------------------------------------------------------------------------
+    @property
+    def actuation_effects(self) -> bool:
+        """Whether :meth:`step` delays or perturbs the torque (then every fast loop goes
+        through it)."""
+        return self.delay > 0 or self.torque_noise is not None
+
     def torque_for(self, q: FloatArray, qd: FloatArray, u: FloatArray) -> tuple[FloatArray, bool]:
         """Computed torque for command u at (q, q̇), clipped; and whether it was clipped."""
         tau = self.robot.inverse_dynamics(q, qd, u).copy()
@@ -313,10 +334,14 @@ class Simulation:
             q = self.q
         if qd is None:
             qd = self.qd
-        if self.delay > 0:  # the torque of tick k acts at tick k + delay
+        if self.actuation_effects:
             tau, clipped = self.torque_for(q, qd, u)
-            self._queue.append(tau)
-            tau = self._queue.popleft() if len(self._queue) > self.delay else self._queue[0]
+            if self.delay > 0:  # the torque of tick k acts at tick k + delay
+                self._queue.append(tau)
+                tau = self._queue.popleft() if len(self._queue) > self.delay else self._queue[0]
+            if self.torque_noise is not None:
+                assert self._noise_rng is not None
+                tau = tau + self._noise_rng.normal(0.0, self.torque_noise)
             if self._contiguous:
                 self._ctrl[self._a_sl] = tau
             else:

@@ -1,0 +1,125 @@
+"""The ablation of the real-robot level: each robot-side effect alone, and all together.
+
+The level ``real`` of the shipped preset (``data/bouncing.toml``) is ``harsh``'s ball and
+camera plus what a real WAM adds to its model (model error, encoder quantization, a
+velocity filter, actuation delay, torque noise; damping and friction declared but off).
+This script plays the oracle and two priority orders (hit ⪰ move ⪰ orient, the paper's
+best, and orient ⪰ move ⪰ hit, its worst) at ``harsh``, at ``real``, and at ``real`` with
+one effect switched on at a time (:meth:`~prioctl.preset.DisturbanceLevel.with_effects`),
+on the same seeded episodes, and compares every variant with ``harsh`` **paired**: the
+mean per-episode difference, its 95 % bootstrap interval and the sign-flip test
+(:func:`prioctl.stats.paired`, Holm-corrected over the variants of each controller).
+
+The laws are fitted with the defaults on ``prioctl record``'s default recording (seed 0).
+
+Run: ``python benchmarks/study_real.py`` (about 10 minutes on 2 cores for 40 episodes at
+cap 30; ``--episodes``, ``--cap``, ``--seed``, ``--jobs``; ``--out`` keeps the demos, laws
+and ``ablation.json``).  ``docs/study.md`` ("The real-robot level") holds the last report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ORDERS = {"h⪰m⪰o": ("hit", "move", "orient"), "o⪰m⪰h": ("orient", "move", "hit")}
+_EPISODE: Any = None
+
+
+def variants(preset: Any) -> dict[str, Any]:
+    """``harsh``, ``real``, and ``real`` with each of its declared effects alone."""
+    levels = preset.evaluation.levels
+    real = levels["real"]
+    from prioctl.preset import EFFECTS
+
+    out = {"harsh": levels["harsh"], "real (all on)": real}
+    for e in EFFECTS:
+        if real.declared(e):
+            tag = "" if real.on(e) else " (off in real)"
+            out[f"+ {e}{tag}"] = real.with_effects({e})
+    return out
+
+
+def _play(task: tuple[str, str | None, str, int, int, int]) -> list[int]:
+    global _EPISODE
+    from prioctl.io.laws import load_law
+    from prioctl.preset import load_preset
+    from prioctl.sim.bouncing import BouncingEpisode, LawController, OracleController
+
+    _, law_path, variant, episodes, cap, seed = task
+    preset = load_preset()
+    if _EPISODE is None:
+        _EPISODE = BouncingEpisode(preset)
+    ep = _EPISODE
+    level = variants(preset)[variant]
+    ctrl: Any = (
+        OracleController(preset, ep.stack)
+        if law_path is None
+        else LawController(load_law(law_path), ep.stack)
+    )
+    return [ep.run(ctrl, seed=seed, episode=k, cap=cap, level=level).hits for k in range(episodes)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--cap", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("study_real"))
+    args = ap.parse_args()
+    import mujoco
+
+    from prioctl.laws.fit import fit_law
+    from prioctl.preset import load_preset
+    from prioctl.recorder import record
+    from prioctl.stats import correct, paired
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    demos = args.out / "demos.h5"
+    if not demos.exists():
+        record(demos, seed=0, progress=False)
+    laws: dict[str, str | None] = {"oracle": None}
+    for label, order in ORDERS.items():
+        path = args.out / f"{'_'.join(order)}.h5"
+        if not path.exists():
+            fit_law(demos, order=order).save(path)
+        laws[label] = str(path)
+    names = list(variants(load_preset()))
+    tasks = [(w, p, v, args.episodes, args.cap, args.seed) for w, p in laws.items() for v in names]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as ex:
+        results = list(ex.map(_play, tasks))
+    hits = {(t[0], t[2]): r for t, r in zip(tasks, results, strict=True)}
+    (args.out / "ablation.json").write_text(
+        json.dumps({f"{w}|{v}": h for (w, v), h in hits.items()}, indent=1)
+    )
+    print(
+        f"{args.episodes} episodes (seed {args.seed}, cap {args.cap}), MuJoCo "
+        f"{mujoco.__version__}, {time.perf_counter() - t0:.0f} s on {args.jobs} workers\n"
+    )
+    print("| level | " + " | ".join(f"{w}: hits · − harsh [95 %] (p Holm)" for w in laws) + " |")
+    print("| --- |" + " --- |" * len(laws))
+    cells: dict[tuple[str, str], str] = {}
+    for w in laws:
+        base = hits[(w, "harsh")]
+        others = [v for v in names if v != "harsh"]
+        fam = correct([paired(hits[(w, v)], base, (v, "harsh")) for v in others])
+        cells[(w, "harsh")] = f"{np.mean(base):.2f}"
+        for v, c in zip(others, fam, strict=True):
+            lo, hi = c.ci95
+            cells[(w, v)] = (
+                f"{c.mean_a:.2f} · {c.diff:+.2f} [{lo:+.1f}, {hi:+.1f}] ({c.p_holm:.2g})"
+            )
+    for v in names:
+        print(f"| {v} | " + " | ".join(cells[(w, v)] for w in laws) + " |")
+
+
+if __name__ == "__main__":
+    main()
