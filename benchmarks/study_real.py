@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+MODEL_ERROR = ("mass_error", "inertia_error")  # one effect here: the model's error
 ORDERS = {"h⪰m⪰o": ("hit", "move", "orient"), "o⪰m⪰h": ("orient", "move", "hit")}
 _EPISODE: Any = None
 
@@ -39,10 +40,12 @@ def variants(preset: Any) -> dict[str, Any]:
     from prioctl.preset import EFFECTS
 
     out = {"harsh": levels["harsh"], "real (all on)": real}
-    for e in EFFECTS:
-        if real.declared(e):
-            tag = "" if real.on(e) else " (off in real)"
-            out[f"+ {e}{tag}"] = real.with_effects({e})
+    groups = [("mass_error", "inertia_error"), *((e,) for e in EFFECTS if e not in MODEL_ERROR)]
+    groups.insert(3, ("encoder", "velocity_filter"))  # the two parts of the joint estimate
+    for group in groups:
+        if all(real.declared(e) for e in group):
+            tag = "" if all(real.on(e) for e in group) else " (off in real)"
+            out[f"+ {' + '.join(group)}{tag}"] = real.with_effects(set(group))
     return out
 
 
@@ -73,6 +76,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("study_real"))
+    ap.add_argument("--report", action="store_true", help="only print --out's ablation.json")
     args = ap.parse_args()
     import mujoco
 
@@ -92,24 +96,27 @@ def main() -> None:
             fit_law(demos, order=order).save(path)
         laws[label] = str(path)
     names = list(variants(load_preset()))
-    tasks = [(w, p, v, args.episodes, args.cap, args.seed) for w, p in laws.items() for v in names]
-    t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.jobs) as ex:
-        results = list(ex.map(_play, tasks))
-    hits = {(t[0], t[2]): r for t, r in zip(tasks, results, strict=True)}
-    (args.out / "ablation.json").write_text(
-        json.dumps({f"{w}|{v}": h for (w, v), h in hits.items()}, indent=1)
-    )
-    print(
-        f"{args.episodes} episodes (seed {args.seed}, cap {args.cap}), MuJoCo "
-        f"{mujoco.__version__}, {time.perf_counter() - t0:.0f} s on {args.jobs} workers\n"
-    )
+    saved = args.out / "ablation.json"
+    if args.report:
+        hits = {tuple(k.split("|")): v for k, v in json.loads(saved.read_text()).items()}
+        print(f"{saved}: MuJoCo {mujoco.__version__}\n")
+    else:
+        tasks = [(w, p, v, args.episodes, args.cap, args.seed) for w, p in laws.items() for v in names]
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(args.jobs) as ex:
+            results = list(ex.map(_play, tasks))
+        hits = {(t[0], t[2]): r for t, r in zip(tasks, results, strict=True)}
+        saved.write_text(json.dumps({f"{w}|{v}": h for (w, v), h in hits.items()}, indent=1))
+        print(
+            f"{args.episodes} episodes (seed {args.seed}, cap {args.cap}), MuJoCo "
+            f"{mujoco.__version__}, {time.perf_counter() - t0:.0f} s on {args.jobs} workers\n"
+        )
     print("| level | " + " | ".join(f"{w}: hits · − harsh [95 %] (p Holm)" for w in laws) + " |")
     print("| --- |" + " --- |" * len(laws))
     cells: dict[tuple[str, str], str] = {}
     for w in laws:
         base = hits[(w, "harsh")]
-        others = [v for v in names if v != "harsh"]
+        others = [v for v in names if v != "harsh" and (w, v) in hits]
         fam = correct([paired(hits[(w, v)], base, (v, "harsh")) for v in others])
         cells[(w, "harsh")] = f"{np.mean(base):.2f}"
         for v, c in zip(others, fam, strict=True):
@@ -118,7 +125,7 @@ def main() -> None:
                 f"{c.mean_a:.2f} · {c.diff:+.2f} [{lo:+.1f}, {hi:+.1f}] ({c.p_holm:.2g})"
             )
     for v in names:
-        print(f"| {v} | " + " | ".join(cells[(w, v)] for w in laws) + " |")
+        print(f"| {v} | " + " | ".join(cells.get((w, v), "–") for w in laws) + " |")
 
 
 if __name__ == "__main__":
