@@ -57,6 +57,7 @@ nav:
   - Ordering search and Table I: search.md
   - How prioctl decides: decides.md
   - The study behind the defaults: study.md
+  - The real-robot level: real_robot.md
   - Pictures of episodes: render.md
   - Evaluation on a cluster: cluster.md
   - File formats: formats.md

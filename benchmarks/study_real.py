@@ -40,8 +40,19 @@ def variants(preset: Any) -> dict[str, Any]:
     from prioctl.preset import EFFECTS
 
     out = {"harsh": levels["harsh"], "real (all on)": real}
-    groups = [("mass_error", "inertia_error"), *((e,) for e in EFFECTS if e not in MODEL_ERROR)]
-    groups.insert(3, ("encoder", "velocity_filter"))  # the two parts of the joint estimate
+    groups = [
+        MODEL_ERROR,
+        ("encoder",),
+        ("velocity_filter",),
+        ("encoder", "velocity_filter"),  # the two parts of the joint estimate
+        ("delay",),
+        ("torque_noise",),
+        *(
+            (e,)
+            for e in EFFECTS
+            if e not in (*MODEL_ERROR, "encoder", "velocity_filter", "delay", "torque_noise")
+        ),
+    ]
     for group in groups:
         if all(real.declared(e) for e in group):
             tag = "" if all(real.on(e) for e in group) else " (off in real)"
@@ -101,7 +112,9 @@ def main() -> None:
         hits = {tuple(k.split("|")): v for k, v in json.loads(saved.read_text()).items()}
         print(f"{saved}: MuJoCo {mujoco.__version__}\n")
     else:
-        tasks = [(w, p, v, args.episodes, args.cap, args.seed) for w, p in laws.items() for v in names]
+        tasks = [
+            (w, p, v, args.episodes, args.cap, args.seed) for w, p in laws.items() for v in names
+        ]
         t0 = time.perf_counter()
         with ProcessPoolExecutor(args.jobs) as ex:
             results = list(ex.map(_play, tasks))
@@ -111,19 +124,20 @@ def main() -> None:
             f"{args.episodes} episodes (seed {args.seed}, cap {args.cap}), MuJoCo "
             f"{mujoco.__version__}, {time.perf_counter() - t0:.0f} s on {args.jobs} workers\n"
         )
-    print("| level | " + " | ".join(f"{w}: hits · − harsh [95 %] (p Holm)" for w in laws) + " |")
+    print("| level | " + " | ".join(f"{w}: hits · − harsh [95 %] (p)" for w in laws) + " |")
     print("| --- |" + " --- |" * len(laws))
     cells: dict[tuple[str, str], str] = {}
     for w in laws:
         base = hits[(w, "harsh")]
-        others = [v for v in names if v != "harsh" and (w, v) in hits]
-        fam = correct([paired(hits[(w, v)], base, (v, "harsh")) for v in others])
         cells[(w, "harsh")] = f"{np.mean(base):.2f}"
-        for v, c in zip(others, fam, strict=True):
+        # real − harsh is one test per controller; the ablation's variants one family
+        ablation = [v for v in names if v not in ("harsh", "real (all on)") and (w, v) in hits]
+        fam = correct([paired(hits[(w, v)], base, (v, "harsh")) for v in ablation])
+        tests = [paired(hits[(w, "real (all on)")], base, ("real", "harsh")), *fam]
+        for v, c in zip(["real (all on)", *ablation], tests, strict=True):
             lo, hi = c.ci95
-            cells[(w, v)] = (
-                f"{c.mean_a:.2f} · {c.diff:+.2f} [{lo:+.1f}, {hi:+.1f}] ({c.p_holm:.2g})"
-            )
+            p = f"p {c.p_value:.2g}" if v == "real (all on)" else f"Holm p {c.p_holm:.2g}"
+            cells[(w, v)] = f"{c.mean_a:.2f} · {c.diff:+.2f} [{lo:+.1f}, {hi:+.1f}] ({p})"
     for v in names:
         print(f"| {v} | " + " | ".join(cells.get((w, v), "–") for w in laws) + " |")
 

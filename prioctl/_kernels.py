@@ -623,3 +623,25 @@ def tick_send(buf, u, xdd, lo, hi, sq, tau, ctrl):
     if not tick_check(buf, u, xdd, lo, hi, sq):
         return -1
     return 1 if loop_clip(tau, buf, ctrl) else 0
+
+
+@_JIT
+def sense_joints(q, qd, step, use_step, use_filter, a, b, dt, prev_q, prev_rate, out_q, out_qd):
+    """One control period of :class:`~prioctl.sim.sensing.JointSensor` (in place): the
+    encoder's q̂ = Δ·round(q/Δ) (``use_step``), the backward difference r and the bilinear
+    low-pass v̂ = a v̂ + b (r + r_prev) (``use_filter``; else v̂ = q̇).  The arithmetic of
+    ``JointSensor.update_reference``, in its order."""
+    for i in range(q.shape[0]):
+        if use_step:
+            s = step[i]
+            m = np.round(q[i] / s) * s
+        else:
+            m = q[i]
+        out_q[i] = m
+        if use_filter:
+            r = (m - prev_q[i]) / dt
+            out_qd[i] = out_qd[i] * a + (prev_rate[i] + r) * b
+            prev_rate[i] = r
+        else:
+            out_qd[i] = qd[i]
+        prev_q[i] = m

@@ -198,3 +198,21 @@ def test_a_level_takes_what_it_leaves_out_from_its_base(tmp_path: Path) -> None:
     assert bad.delay == 4 and bad.description == "four"
     assert bad.encoder_resolution == real.encoder_resolution and bad.effects == real.effects
     assert bad.tilt == pre.evaluation.level("harsh").tilt
+
+
+@pytest.mark.parametrize(("counts", "omega"), [(40000.0, 180.0), (None, 180.0), (4096.0, None)])
+def test_the_compiled_sensor_is_the_numpy_reference_to_the_bit(
+    counts: float | None, omega: float | None
+) -> None:
+    rng = np.random.default_rng(3)
+    fast = JointSensor(7, 0.002, counts=None if counts is None else np.full(7, counts), omega=omega)
+    ref = JointSensor(7, 0.002, counts=None if counts is None else np.full(7, counts), omega=omega)
+    q = rng.uniform(-2, 2, 7)
+    fast.reset(q)
+    ref.reset(q)
+    for _ in range(200):
+        q = q + rng.normal(scale=0.01, size=7)
+        qd = rng.normal(size=7)
+        a, b = fast.update(q, qd), ref.update_reference(q, qd)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])

@@ -76,11 +76,28 @@ class JointSensor:
                 raise ValueError(f"encoder counts per revolution must be > 0, got {c.tolist()}")
             self.step = 2.0 * np.pi / c
         self.omega = None if omega is None else float(omega)
+        self.a = self.b = 0.0
         if self.omega is not None:
             if not (math.isfinite(self.omega) and self.omega > 0):
                 raise ValueError(f"the velocity filter's corner must be > 0, got {omega}")
             wt = self.omega * self.dt
             self.a, self.b = (2.0 - wt) / (2.0 + wt), wt / (2.0 + wt)
+        from prioctl._kernels import sense_joints
+
+        use_step = self.step is not None
+        self._args = (
+            sense_joints,
+            self.step if self.step is not None else self._rate,
+            use_step,
+            self.omega is not None,
+            self.a,
+            self.b,
+            self.dt,
+            self._prev_q,
+            self._prev_rate,
+            self.q,
+            self.qd,
+        )
 
     @property
     def active(self) -> bool:
@@ -94,7 +111,7 @@ class JointSensor:
         else:
             np.divide(q, step, out=out)
             np.round(out, out=out)
-            out *= step
+            out *= step  # round(q / Δ) Δ
 
     def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
         """Start at rest (or at ``qd``) at q: the filter's state is the steady state."""
@@ -107,7 +124,14 @@ class JointSensor:
 
     def update(self, q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Read the joints at the true state (q, q̇): returns (q̂, v̂), the buffers
-        :attr:`q`, :attr:`qd`."""
+        :attr:`q`, :attr:`qd` (one compiled call, :func:`prioctl._kernels.sense_joints`:
+        the arithmetic of :meth:`update_reference`, to the bit)."""
+        kernel, step, use_step, use_filter, a, b, dt, prev_q, prev_rate, out_q, out_qd = self._args
+        kernel(q, qd, step, use_step, use_filter, a, b, dt, prev_q, prev_rate, out_q, out_qd)
+        return out_q, out_qd
+
+    def update_reference(self, q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`update` in plain NumPy (the reference the tests hold it to)."""
         out_q, out_qd = self.q, self.qd
         self._measure(q, out_q)
         if self.omega is None:
@@ -116,7 +140,7 @@ class JointSensor:
             rate, prev = self._rate, self._prev_rate
             np.subtract(out_q, self._prev_q, out=rate)
             rate /= self.dt
-            # v̂_k = a v̂_{k-1} + b (r_k + r_{k-1})
+            # v̂_k = a v̂_{k-1} + b (r_{k-1} + r_k)
             out_qd *= self.a
             prev += rate
             prev *= self.b
