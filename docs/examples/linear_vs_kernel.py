@@ -109,8 +109,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
     for r in rows.values():
         assert r["hits"] >= 0.5 * ref.mean, (r["hits"], ref.mean)
-    assert ker["fit_s"] > lin["fit_s"], (ker["fit_s"], lin["fit_s"])
-    assert ker["control_us"] > lin["control_us"], (ker["control_us"], lin["control_us"])
+    # the fit and control times are printed, not asserted: on a shared machine a timing
+    # can flip (benchmarks/ holds the speed claims, as ratios)
     return rows
 
 
