@@ -55,6 +55,7 @@ nav:
       - Exhaustive against greedy search: examples/search.md
       - A real robot's logs: examples/import_log.md
   - Ordering search and Table I: search.md
+  - A task for the kernel law: kernel_task.md
   - How prioctl decides: decides.md
   - The study behind the defaults: study.md
   - The real-robot level: real_robot.md
