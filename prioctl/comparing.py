@@ -184,9 +184,17 @@ def compare(
             the laws are played on here (same seed, level, cap, preset, episodes), else
             :class:`~prioctl.stats.NotPairedError` names what differs.
         oracle: add the analytic teacher as a controller (last).
-        level, episodes, seed, cap, preset, jobs, executor, progress: as for
-            :func:`prioctl.evaluate`; where left out, a saved result's (the first's), else
-            the preset's level and cap, seed 0 and :data:`EPISODES` episodes.
+        level: as for :func:`prioctl.evaluate`; where left out, a saved result's (the
+            first's), else the preset's default level.
+        episodes: as for :func:`prioctl.evaluate`; where left out, a saved result's, else
+            :data:`EPISODES`.
+        seed: as for :func:`prioctl.evaluate`; where left out, a saved result's, else 0.
+        cap: as for :func:`prioctl.evaluate`; where left out, a saved result's, else the
+            preset's.
+        preset: as for :func:`prioctl.evaluate`.
+        jobs: as for :func:`prioctl.evaluate`.
+        executor: as for :func:`prioctl.evaluate`.
+        progress: as for :func:`prioctl.evaluate`.
 
     Returns:
         a :class:`Comparison`: every pair a − b (a given first), Holm-corrected, with a

@@ -326,7 +326,10 @@ class NystroemKernelRidge(WeightedKernelRidge):
         """Fit β on ``X`` (n, d), ``y`` (n,) or (n, k) (arguments as the exact fit).
 
         Args:
-            X, y, sample_weight, sample_cost: as :meth:`WeightedKernelRidge.fit`.
+            X: as :meth:`WeightedKernelRidge.fit`.
+            y: as :meth:`WeightedKernelRidge.fit`.
+            sample_weight: as :meth:`WeightedKernelRidge.fit`.
+            sample_cost: as :meth:`WeightedKernelRidge.fit`.
             memo: what fits of the same level at other λ formed (:class:`NystroemMemo`):
                 P when the landmarks and the bandwidth are the same, FᵀΩF and FᵀΩU when
                 the support, its weights and its targets are the same too; updated with
