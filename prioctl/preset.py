@@ -89,6 +89,25 @@ class RecordDefaults:
     noise: float  # [rad/s²] RMS of the null-space exploration
     noise_band: tuple[float, float]  # [Hz]
     metric: str  # the teacher's metric
+    # where the primitives that are not being demonstrated regulate: "home" (their task
+    # position at q0) or "drawn" (a goal drawn per variant from their own record ranges);
+    # see HOLD_MODES and prioctl.recorder
+    hold: str = "home"
+
+
+HOLD_MODES = ("home", "drawn")
+"""Valid values of ``[record].hold``: what the held (not demonstrated) primitives do.
+
+``"home"`` (the default): every held primitive's DMP regulates at its task position at q₀
+while another primitive is demonstrated, so the demonstrations of primitive i are all
+recorded with the others near home.  ``"drawn"``: for each variant every held primitive
+goes to and regulates at a goal drawn uniformly from its *own* ``[primitives.NAME].record``
+goal_offset range around home (goal velocity 0, over a duration from its own duration
+range), so the demonstrations of one primitive are spread over the postures the others
+reach (:func:`prioctl.recorder.held_target`).  Each level of the learned law is fitted
+on its own primitive's data (the paper's Sect. III), so which postures the held primitives
+put the robot in decides where each level is interpolated and where it extrapolates.
+"""
 
 
 @dataclass(frozen=True)
@@ -446,11 +465,15 @@ def _parse_record(doc: dict[str, Any], where: str) -> RecordDefaults:
     valid = ("identity", "inertia", "inverse-inertia")
     if metric not in valid:
         raise UnknownNameError("metric", metric, valid, where=w)
+    hold = rec.get("hold", "home")
+    if not isinstance(hold, str) or hold not in HOLD_MODES:
+        raise UnknownNameError("hold mode", hold, HOLD_MODES, where=f"{w}.hold")
     return RecordDefaults(
         seconds=_positive(float(rec.get("seconds", 30.0)), f"{w}.seconds"),
         noise=noise,
         noise_band=(float(band[0]), float(band[1])),
         metric=metric,
+        hold=hold,
     )
 
 

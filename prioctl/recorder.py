@@ -3,7 +3,19 @@
 For each primitive i (DESIGN.md §3 "Teacher", the paper's Sect. IV-C): a sequence of
 variants, each a DMP execution from wherever the robot is to a random goal, goal
 velocity and duration drawn from the preset's ranges around the default posture, while
-the other primitives' DMPs regulate at their goals at q₀ — all on one shared phase z.
+the other ("held") primitives' DMPs regulate at fixed goals with goal velocity 0 — all on
+one shared phase z.  Where the held primitives regulate is the preset's ``[record].hold``
+(:data:`prioctl.preset.HOLD_MODES`): ``"home"`` (the default) holds each at its task
+position at q₀, so every demonstration of primitive i is made with the others near home;
+``"drawn"`` sends each, per variant, to a goal drawn from its *own*
+``[primitives.NAME].record`` goal_offset range over a duration from its own duration
+range, so the demonstrations of i also cover the postures the others reach.  The paper
+collects each primitive's data "by executing only one primitive at a time" (Sect. I-A,
+step 1), "the parameters corresponding to the other primitives ... kept fixed" (Sect.
+IV-C); both modes keep the other primitives' parameters fixed within a variant, and
+``"drawn"`` varies them between variants.  Each level of the learned law sees only its
+own primitive's data (Sect. III), so at postures those data never reached (the far ones
+another primitive drives the arm to in closed loop) it extrapolates.
 The teacher puts primitive i first, the held ones below it, and the null-space control
 u₀ plus smooth exploration ξ in what is left; the exploration makes the data
 inconsistent (many u for one ẍ), which is what the reward-weighted regression resolves.
@@ -11,9 +23,14 @@ inconsistent (many u for one ẍ), which is what the reward-weighted regression 
 Every random choice is seeded: the exploration of primitive k (its index in the preset)
 comes from ``numpy.random.default_rng([seed, k, 0])`` and the parameters of its variant v
 from ``default_rng([seed, k, 1, v])`` (stored per variant as ``variants/seed``; distinct
-streams, since a SeedSequence ignores trailing zeros), so a primitive's
-data depend only on the seed and the preset, not on which other primitives are recorded in
-the same call, and any variant can be re-drawn from its stored seed.
+streams, since a SeedSequence ignores trailing zeros); with ``hold = "drawn"`` the goal of
+held primitive j (its index in the preset) during variant v of any demonstrated primitive
+comes from ``default_rng([seed, j, 2, v])`` (two draws: the goal offset, then the held
+DMP's own duration), a third stream, so the demonstrated primitive's own draws are those
+of ``hold = "home"``.  The held goals are not stored: the preset text embedded in the file
+names the mode and the ranges, and :func:`held_target` re-draws them from the seed.  So
+a primitive's data depend only on the seed and the preset, not on which other primitives
+are recorded in the same call, and any variant can be re-drawn from its stored seed.
 """
 
 from __future__ import annotations
@@ -230,6 +247,38 @@ def draw_variant(
     return duration, goal, gd
 
 
+def held_target(
+    preset: Preset, held: str, home: FloatArray, seed: int, v_index: int, duration: float
+) -> tuple[FloatArray, float]:
+    """Where and over how long held primitive ``held`` goes during variant ``v_index``.
+
+    Args:
+        preset: the recording's preset (its ``[record].hold`` decides).
+        held: the held primitive's name.
+        home: its task position at q₀, shape (m,).
+        seed: the recording's seed.
+        v_index: the variant of the demonstrated primitive.
+        duration: the demonstrated primitive's duration of that variant [s].
+
+    Returns:
+        the goal (m,) and the DMP duration [s] (goal velocity 0).  With ``hold = "home"``:
+        ``home`` and ``duration`` (every DMP on the variant's phase).  With ``hold =
+        "drawn"``: home + an offset, then a duration, drawn uniformly from the held
+        primitive's own goal_offset and duration ranges, from
+        ``default_rng([seed, j, 2, v_index])`` (j: its index in the preset).  Its own
+        duration, not the variant's: a short variant of a fast primitive (``hit``: 0.25 s)
+        must not drag a slow one (``move``: ±0.25 m) across the workspace in that time;
+        the held DMP restarts from wherever it is at the next variant.
+    """
+    if preset.record.hold == "home":
+        return home, duration
+    j = preset.primitive_names.index(held)
+    rng = np.random.default_rng([seed, j, 2, v_index])
+    ranges = preset.primitive(held).variants
+    goal = home + rng.uniform(ranges.goal_offset[:, 0], ranges.goal_offset[:, 1])
+    return goal, float(rng.uniform(*ranges.duration))
+
+
 def record_primitive(
     sim: Simulation,
     robot: Robot,
@@ -297,8 +346,9 @@ def record_primitive(
             x0, xd0 = st.x[sl], st.xd[sl]
             if p.name == name:
                 runners.append(p.start(x0, goal, gd, duration=duration, xd0=xd0))
-            else:
-                runners.append(p.start(x0, home[sl], duration=duration, xd0=xd0))
+            else:  # held: at home, or at a goal of its own ranges ([record].hold)
+                g_held, t_held = held_target(preset, p.name, home[sl], seed, v_index, duration)
+                runners.append(p.start(x0, g_held, duration=t_held, xd0=xd0))
         steps = max(1, round(duration / dt))
         stop = min(n, k + steps)
         vs["start"].append(np.int64(k))
