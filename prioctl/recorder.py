@@ -212,13 +212,20 @@ def record(
 
 
 def _check_tasks_compatible(path: Path, preset: Preset, names: tuple[str, ...]) -> None:
-    """Appending is possible only when the file's primitives are the preset's."""
+    """Appending is possible only when the file's primitives are the preset's, held alike
+    (its embedded preset's ``[record].hold`` describes every primitive of the file)."""
     from prioctl.io.demos import load_demos
 
     with load_demos(path) as d:
         missing = [n for n in preset.primitive_names if n not in d[d.primitives[0]].x]
         if missing:
             raise DemosFileError(f"{path} does not trace primitive(s) {missing} of the preset")
+        have = d.preset.record.hold
+        if have != preset.record.hold:
+            raise DemosFileError(
+                f"Cannot append to {path}: it was recorded with [record].hold = {have!r}, "
+                f"this preset's is {preset.record.hold!r}; write a new file"
+            )
 
 
 def _with_rate(preset: Preset, rate: float) -> Preset:

@@ -149,3 +149,14 @@ def test_a_bad_hold_is_refused_in_one_line_naming_the_key(tmp_path: Path) -> Non
     assert "[record].hold" in msg
     for mode in HOLD_MODES:
         assert mode in msg
+
+
+def test_appending_with_another_hold_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "home_hit.h5"
+    record(out, preset=_preset_with(tmp_path, None, "home"), seconds=0.1, primitives=["hit"],
+           progress=False)  # fmt: skip
+    before = out.read_bytes()
+    with pytest.raises(PrioctlError, match=r"\[record\]\.hold = 'home'.*'drawn'"):
+        record(out, preset=_preset_with(tmp_path, "drawn", "drawn"), seconds=0.1,
+               primitives=["move"], append=True, progress=False)  # fmt: skip
+    assert out.read_bytes() == before
