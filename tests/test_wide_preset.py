@@ -81,17 +81,34 @@ def test_every_throw_lands_where_the_racket_reaches_face_up(wide: Preset) -> Non
     assert max(spread) > 0.8  # [rad]: very different postures, not one
 
 
-def _move_errors(preset: str, tmp: Path) -> tuple[float, float, float]:
+def _held_at_home(preset: str, tmp: Path) -> Path:
+    """The shipped preset with ``[record].hold = "home"``: the move demonstrations with hit
+    and orient at home, so that they measure the move level's nonlinearity alone."""
+    from prioctl.preset import data_dir
+
+    for f in ("wam7.xml", "bouncing_scene.xml"):
+        (tmp / f).write_text((data_dir() / f).read_text(encoding="utf-8"), encoding="utf-8")
+    text = (data_dir() / f"{preset}.toml").read_text(encoding="utf-8")
+    text = text.replace('hold = "drawn"', 'hold = "home"')
+    path = tmp / f"{preset}_home.toml"
+    path.write_text(text, encoding="utf-8")
+    assert load_preset(path).record.hold == "home"
+    return path
+
+
+def _move_errors(name: str, tmp: Path) -> tuple[float, float, float]:
     """Held-out task-space error of a one-level move law, linear and kernel, on a second
     recording (another seed), and the widest joint range of the training data [rad]."""
     import prioctl
     from prioctl.laws.diagnostics import task_space_errors
 
+    preset = _held_at_home(name, tmp)
+
     train = prioctl.record(
-        tmp / f"{preset}_train.h5", preset=preset, primitives=["move"], seconds=8, seed=0
+        tmp / f"{name}_train.h5", preset=preset, primitives=["move"], seconds=8, seed=0
     )
     test = prioctl.record(
-        tmp / f"{preset}_test.h5", preset=preset, primitives=["move"], seconds=4, seed=1
+        tmp / f"{name}_test.h5", preset=preset, primitives=["move"], seconds=4, seed=1
     )
     linear = prioctl.fit_law(train, "move", lam=100.0, folds=2, progress=False)
     kernel = prioctl.fit_law(
@@ -113,7 +130,9 @@ def _move_errors(preset: str, tmp: Path) -> tuple[float, float, float]:
 def test_on_the_wide_move_demos_the_linear_law_is_worse_than_the_kernel(tmp_path: Path) -> None:
     """Offline, a diagnostic of nonlinearity (the closed loop is docs/kernel_task.md's):
     measured 0.72 (linear) against 0.28 (kernel) on bouncing_wide, 0.30 against 0.08 on
-    bouncing (MuJoCo 4.2.0)."""
+    bouncing (MuJoCo 4.2.0), recorded with hit and orient held at home.  (With the preset's
+    hold = "drawn" the move data also move hit and orient, and the two errors were 0.66 and
+    0.43: not a measure of the move level's nonlinearity alone.)"""
     lin, ker, q_range = _move_errors("bouncing_wide", tmp_path)
     lin0, _, q_range0 = _move_errors("bouncing", tmp_path)
     assert q_range > 1.5 * q_range0 and q_range > 1.0  # [rad]: the demos span far postures
