@@ -102,7 +102,9 @@ def reproduce_cmd(
     Records hit, move and orient with the teacher, fits the six priority orders and the
     single model (linear; the linear+rbf kernel law as extra rows; lambda of every row by
     one held-out rule), and plays every row and the oracle at every level of the ladder
-    and at mismatch (the real-robot column) on the same seeded episodes, in blocks: a
+    and at real (the real-robot column: harsh's ball and camera, model error, encoder
+    quantization, a velocity filter, delay and torque noise) on the same seeded episodes,
+    in blocks: a
     level where every linear row and the oracle kept the cap in its first block is saturated
     and gets no more,
     the others get at least --episodes each.  table.md decides each of the paper's

@@ -179,6 +179,8 @@ class DisturbanceLevel:
 
     def declared(self, effect: str) -> bool:
         """Whether the level gives a size for ``effect`` (one of :data:`EFFECTS`)."""
+        if effect not in EFFECTS:
+            raise UnknownNameError("effect", effect, EFFECTS)
         value = getattr(self, EFFECTS[effect])
         return value is not None and value is not False and value != 0
 
@@ -193,7 +195,8 @@ class DisturbanceLevel:
         self, effects: set[str] | frozenset[str] | tuple[str, ...]
     ) -> DisturbanceLevel:
         """This level with only ``effects`` switched on (their sizes as declared), e.g. one
-        effect alone for an ablation.  An effect without a declared size is refused."""
+        effect alone for an ablation, named ``NAME[effect+effect]`` (``NAME[none]`` for
+        none).  An effect without a declared size is refused."""
         for e in effects:
             if e not in EFFECTS:
                 raise UnknownNameError("effect", e, EFFECTS, where=f"level {self.name!r}")
@@ -201,7 +204,8 @@ class DisturbanceLevel:
                 raise PresetError(
                     f"level {self.name!r}: effect {e!r} has no size ({EFFECTS[e]} is not given)"
                 )
-        return replace(self, effects=frozenset(effects))
+        tag = "+".join(sorted(effects)) or "none"
+        return replace(self, name=f"{self.name}[{tag}]", effects=frozenset(effects))
 
     @property
     def mismatch(self) -> bool:
@@ -667,40 +671,64 @@ def _parse_level(name: str, t: Any, where: str, period: float, nq: int = 0) -> D
     return level
 
 
-def _merged_table(
-    name: str, tables: dict[str, Any], where: str, seen: tuple[str, ...] = ()
-) -> dict[str, Any]:
-    """A level's table with the keys it leaves out taken from its ``base`` level (which may
-    have a base of its own); its description is its own."""
-    t = tables[name]
-    w = f"{where} [eval.levels.{name}]"
-    if not isinstance(t, dict) or "base" not in t:
-        return t
-    base = t["base"]
-    if not isinstance(base, str):
-        raise PresetError(f"{w}.base: expected a level name, got {base!r}")
-    if base == name or base in seen:
-        raise PresetError(f"{w}.base: the levels {' -> '.join((*seen, name, base))} form a cycle")
-    if base not in tables:
-        raise UnknownNameError("evaluation level", base, tables, where=f"{w}.base")
-    merged = dict(_merged_table(base, tables, where, (*seen, name)))
-    merged.pop("description", None)
-    merged.update({k: v for k, v in t.items() if k != "base"})
-    return merged
-
-
 def _parse_levels(
     ev: dict[str, Any], where: str, period: float, nq: int = 0
 ) -> dict[str, DisturbanceLevel]:
-    """The ``[eval.levels.NAME]`` tables; ``calm`` (no disturbance) is always there."""
+    """The ``[eval.levels.NAME]`` tables; ``calm`` (no disturbance) is always there.
+
+    A level with ``base = "NAME"`` takes every key it leaves out from that level (which may
+    have a base of its own; ``calm`` is an empty one), but its description.  A base is
+    checked on its own first, so an error in a key a level inherits names the base's
+    table.  Inherited ``effects`` leave out the effects whose size the level sets to 0.
+    """
     tables = ev.get("levels", {})
     if not isinstance(tables, dict):
         raise PresetError(f"{where} [eval.levels]: expected a table of levels")
-    out: dict[str, DisturbanceLevel] = {"calm": CALM}
+    parsed: dict[str, DisturbanceLevel] = {}
+    merged: dict[str, dict[str, Any]] = {}
+
+    def table(name: str, seen: tuple[str, ...]) -> dict[str, Any]:
+        if name in merged:
+            return merged[name]
+        t = tables[name]
+        w = f"{where} [eval.levels.{name}]"
+        if not isinstance(t, dict):
+            raise PresetError(f"{w}: expected a table")
+        if "base" not in t:
+            merged[name] = t
+            return t
+        base = t["base"]
+        if not isinstance(base, str):
+            raise PresetError(f"{w}.base: expected a level name, got {base!r}")
+        if base == name or base in seen:
+            raise PresetError(
+                f"{w}.base: the levels {' -> '.join((*seen, name, base))} form a cycle"
+            )
+        if base == "calm" and base not in tables:
+            parent: dict[str, Any] = {}
+        elif base not in tables:
+            raise UnknownNameError("evaluation level", base, ["calm", *tables], where=f"{w}.base")
+        else:
+            parent = table(base, (*seen, name))
+            if base not in parsed:  # the base's own errors name the base's table
+                parsed[base] = _parse_level(base, parent, where, period, nq)
+        out = {k: v for k, v in parent.items() if k != "description"}
+        own = {k: v for k, v in t.items() if k != "base"}
+        inherited = out.get("effects")
+        if "effects" not in own and isinstance(inherited, list):
+            out["effects"] = [
+                e
+                for e in inherited
+                if not (e in EFFECTS and EFFECTS[e] in own and own[EFFECTS[e]] in (0, 0.0))
+            ]
+        out.update(own)
+        merged[name] = out
+        return out
+
     for name in tables:
-        t = _merged_table(str(name), tables, where)
-        out[str(name)] = _parse_level(str(name), t, where, period, nq)
-    return out
+        if str(name) not in parsed:
+            parsed[str(name)] = _parse_level(str(name), table(str(name), ()), where, period, nq)
+    return {"calm": CALM, **{str(n): parsed[str(n)] for n in tables}}
 
 
 def _parse(

@@ -3,8 +3,9 @@
 For each primitive i (DESIGN.md §3 "Teacher", the paper's Sect. IV-C): a sequence of
 variants, each a DMP execution from wherever the robot is to a random goal, goal
 velocity and duration drawn from the preset's ranges around the default posture, while
-the other ("held") primitives' DMPs regulate at fixed goals with goal velocity 0 — all on
-one shared phase z.  Where the held primitives regulate is the preset's ``[record].hold``
+the other ("held") primitives' DMPs regulate at fixed goals with goal velocity 0 (with
+``hold = "home"`` all on one shared phase z; with ``"drawn"`` each held DMP over its own
+duration).  Where the held primitives regulate is the preset's ``[record].hold``
 (:data:`prioctl.preset.HOLD_MODES`): ``"home"`` (the default) holds each at its task
 position at q₀, so every demonstration of primitive i is made with the others near home;
 ``"drawn"`` sends each, per variant, to a goal drawn from its *own*

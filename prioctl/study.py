@@ -653,7 +653,9 @@ def reproduce(
     ev = load_preset("bouncing").evaluation
     ladder = list(ev.ladder)
     if REAL not in ev.levels:
-        raise InvalidParameterError("preset", "reproduce", f"a level named {REAL!r}", ev.levels)
+        raise InvalidParameterError(
+            "preset", "reproduce", f"a level named {REAL!r}", list(ev.levels)
+        )
     levels = [*ladder, REAL]
     with staged_folder(final) as root:
         report = _run(cfg, root, levels, ladder, progress, stamp, t0, executor)
@@ -990,8 +992,8 @@ def table_markdown(rep: dict[str, Any]) -> str:
         "Cells: mean hits [95 % bootstrap interval] · per-hit miss rate (misses ÷ hits "
         "attempted; the cap censors hits, not this rate). The paper's columns are Kober & "
         "Peters 2012, Table I (no cap; their simulator and robot; mean ± std): our numbers "
-        f"are in another range and are compared by rank, not value. {REAL} is our "
-        "real-robot column.",
+        "are in another range and are compared by rank, not value. "
+        f"{rep.get('real_level', REAL)} is our real-robot column.",
         "",
         "| row | " + " | ".join(levels) + " | paper (simulation) | paper (real robot) | λ |",
         "| --- | " + " | ".join("---" for _ in levels) + " | --- | --- | --- |",

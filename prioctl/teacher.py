@@ -285,9 +285,9 @@ class TeacherLoop:
     equal, to the bit).
 
     Nothing is allocated per tick: the task state returned by :meth:`observe`, :attr:`q`,
-    :attr:`qd` (views of the simulation's state), u and :attr:`u0` are views of buffers that
-    the next tick overwrites (:attr:`q`, :attr:`qd` already in :meth:`apply`); copy what
-    you keep.
+    :attr:`qd` (views of the simulation's state, or the ``state`` arrays), u and
+    :attr:`u0` are views of buffers that the next tick overwrites (:attr:`q`, :attr:`qd`
+    already in :meth:`apply`); copy what you keep.
 
     Args:
         sim: the simulation (its robot is the model).
@@ -343,6 +343,7 @@ class TeacherLoop:
         self._state: TaskState | None = None
         self._u = buf[o + nv : o + 2 * nv]
         self.u0: FloatArray = buf[o : o + nv]
+        self._given = state is not None  # read the caller's arrays, not the simulation
         self._live = state if state is not None else sim.state_views()
         self.q: FloatArray = np.zeros(nv)
         self.qd: FloatArray = np.zeros(nv)
@@ -367,11 +368,11 @@ class TeacherLoop:
         self._mj = (mujoco.mj_step, sim.model, sim.data)
 
     def observe(self) -> TaskState:
-        """The task rows at the simulation's current state, which is kept as :attr:`q`,
-        :attr:`qd`."""
+        """The task rows at the simulation's current state (or at the ``state`` arrays the
+        loop was given), which is kept as :attr:`q`, :attr:`qd`."""
         fast = self._observe_fast
         if fast is None:
-            q, qd = self.sim.q, self.sim.qd
+            q, qd = self._live if self._given else (self.sim.q, self.sim.qd)  # type: ignore[misc]
             self.q, self.qd = q, qd
             st = self.stack.evaluate_state(self.robot, q, qd)
         else:

@@ -216,3 +216,25 @@ def test_the_compiled_sensor_is_the_numpy_reference_to_the_bit(
         a, b = fast.update(q, qd), ref.update_reference(q, qd)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_a_level_based_on_real_can_switch_an_inherited_effect_off_by_its_size(
+    tmp_path: Path,
+) -> None:
+    pre = load_preset(_preset_with(tmp_path, 'base = "real"\ndelay = 0\ntorque_noise = 0.0'))
+    bad = pre.evaluation.level("bad")
+    assert not bad.on("delay") and not bad.on("torque_noise") and bad.on("encoder")
+
+
+def test_an_error_in_an_inherited_key_names_the_base_and_calm_is_a_base(tmp_path: Path) -> None:
+    text = 'base = "worse"\n\n[eval.levels.worse]\ndelay = -1'
+    with pytest.raises(PrioctlError, match=re.escape("[eval.levels.worse].delay")):
+        load_preset(_preset_with(tmp_path, text))
+    pre = load_preset(_preset_with(tmp_path, 'base = "calm"\ndelay = 2'))
+    assert pre.evaluation.level("bad").delay == 2 and pre.evaluation.level("bad").tilt == 0.0
+    with pytest.raises(PrioctlError, match=re.escape("[eval.levels.bad].base")):
+        load_preset(
+            _preset_with(
+                tmp_path, 'base = "zz"\n\n[eval.levels.zz]\n'.replace("[eval.levels.zz]\n", "")
+            )
+        )

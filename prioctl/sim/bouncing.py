@@ -583,7 +583,7 @@ class _FastTick:
         self.kp, self.kd = episode.kp, episode.kd
         self.xdd = np.zeros(m)
         self.sq = np.zeros((2, m))  # Σ (J u + J̇q̇ − ẍ)², Σ ẍ² per component
-        self.q, self.qd = loop.q, loop.qd  # views of the simulation's state
+        self.q, self.qd = loop.q, loop.qd  # views of the simulation's state, or the sensor's
         if isinstance(controller, LawController):
             law = controller.law
             self._law = law
@@ -643,7 +643,8 @@ class _FastTick:
         )
 
     def observe(self) -> TaskState:
-        """The task rows at the simulation's state (:meth:`TeacherLoop.observe`)."""
+        """The task rows at the simulation's state, or at the sensor's estimate of it after
+        reading the joints (:meth:`TeacherLoop.observe`)."""
         if self._sense is not None:
             update, q_true, qd_true = self._sense
             update(q_true, qd_true)

@@ -237,7 +237,7 @@ class Simulation:
             friction: Coulomb friction added to each robot joint's (MuJoCo
                 ``frictionloss``) [N m], (nv,) or one value.
             delay: actuation delay [control periods].
-            torque_noise: per joint (nv,), the standard deviation [N m] of a Gaussian
+            torque_noise: per joint (nv,) or one value, the standard deviation [N m] of a Gaussian
                 torque added to the applied (clipped) torque, drawn anew every control
                 period from ``rng`` (None: no noise).
             rng: the generator of the torque noise (needed with ``torque_noise``).
@@ -246,7 +246,8 @@ class Simulation:
         if torque_noise is not None:
             if rng is None:
                 raise ValueError("set_mismatch: torque_noise needs its rng")
-            self.torque_noise = np.asarray(torque_noise, dtype=float).copy()
+            nv = self.robot.nv
+            self.torque_noise = np.broadcast_to(np.asarray(torque_noise, float), (nv,)).copy()
             self._noise_rng = rng
         m = self.model
         b = self.link_bodies
