@@ -248,6 +248,7 @@ class Simulation:
                 raise ValueError("set_mismatch: torque_noise needs its rng")
             nv = self.robot.nv
             self.torque_noise = np.broadcast_to(np.asarray(torque_noise, float), (nv,)).copy()
+            self._noise_buf = np.empty(nv)
             self._noise_rng = rng
         m = self.model
         b = self.link_bodies
@@ -341,8 +342,11 @@ class Simulation:
                 self._queue.append(tau)
                 tau = self._queue.popleft() if len(self._queue) > self.delay else self._queue[0]
             if self.torque_noise is not None:
+                # = rng.normal(0, sd): NumPy draws loc + scale·z, the same bits, cheaper
                 assert self._noise_rng is not None
-                tau = tau + self._noise_rng.normal(0.0, self.torque_noise)
+                z = self._noise_rng.standard_normal(out=self._noise_buf)
+                z *= self.torque_noise
+                tau = tau + z
             if self._contiguous:
                 self._ctrl[self._a_sl] = tau
             else:
