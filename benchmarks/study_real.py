@@ -12,9 +12,9 @@ mean per-episode difference, its 95 % bootstrap interval and the sign-flip test
 
 The laws are fitted with the defaults on ``prioctl record``'s default recording (seed 0).
 
-Run: ``python benchmarks/study_real.py`` (about 10 minutes on 2 cores for 40 episodes at
-cap 30; ``--episodes``, ``--cap``, ``--seed``, ``--jobs``; ``--out`` keeps the demos, laws
-and ``ablation.json``).  ``docs/study.md`` ("The real-robot level") holds the last report.
+Run: ``python benchmarks/study_real.py`` (3 min 47 s on 2 cores, record and fits included,
+for 40 episodes at cap 30; ``--episodes``, ``--cap``, ``--seed``, ``--jobs``; ``--out`` keeps
+the demos, laws and ``ablation.json``).  ``docs/real_robot.md`` holds the last report.
 """
 
 from __future__ import annotations
