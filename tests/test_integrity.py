@@ -426,16 +426,21 @@ def test_a_declared_size_bomb_is_refused_at_once_without_allocating(
 def test_the_memory_budget_refuses_what_the_file_could_hold(
     files: dict[str, Path], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv("PRIOCTL_MEMORY_BUDGET", "4k")
+    monkeypatch.setenv("PRIOCTL_MEMORY_BUDGET", "20k")  # above every chunk, below q
     with (
         load_demos(files["demos"], isolate=False) as d,
         pytest.raises(
             DemosFileError,
             match=r"/primitives/hit/q: declares 750 × 7 float64 \(42 kB\), more "
-            r"than the memory budget of 4\.1 kB \(PRIOCTL_MEMORY_BUDGET\)",
+            r"than the memory budget of 20\.5 kB \(PRIOCTL_MEMORY_BUDGET\)",
         ),
     ):
         _ = d["hit"].q
+    monkeypatch.setenv("PRIOCTL_MEMORY_BUDGET", "4k")  # below a chunk: refused at the open
+    with pytest.raises(
+        DemosFileError, match=r"/primitives/\w+/\w+: declares chunks of .*memory budget"
+    ):
+        load_demos(files["demos"], isolate=False)
     monkeypatch.setenv("PRIOCTL_MEMORY_BUDGET", "lots")
     with pytest.raises(PrioctlError, match=r"PRIOCTL_MEMORY_BUDGET='lots' is not a size"):
         load_law(files["linear"], isolate=False)
@@ -511,12 +516,13 @@ def test_without_fork_the_checks_run_in_this_process(
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
-    try:  # another thread: forking is unsafe, the checks run here only
+    try:  # another thread: forking is unsafe, the child is a new Python process
         name = "/levels/0_hit/scaler_scale"
         bad = _flip(files["linear"], *_stored(files["linear"], name), tmp_path / "t.h5")
+        assert not layout_mod._can_fork()
         with pytest.raises(LawFileError, match=rf"{name}: checksum mismatch"):
             load_law(bad)
-        assert calls in ([1], [])
+        assert len(calls) == (2 if sys.platform.startswith("linux") else 0)
     finally:
         stop.set()
         other.join()

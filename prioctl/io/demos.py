@@ -466,7 +466,11 @@ class Demos:
         if isolate:
             where = self.path
             integrity.crash_test_file(
-                lambda: _open_h5(where), where=where, error=DemosFileError, advice=ADVICE
+                lambda: _open_h5(where),
+                where=where,
+                error=DemosFileError,
+                advice=ADVICE,
+                path=where,
             )
         self._f = _open_h5(self.path)
         try:

@@ -661,7 +661,12 @@ class Checker:
     """
 
     def __init__(self, f: Any, *, data: bytes | None = None) -> None:
+        from prioctl.io.contained import reach_problems
+
         self.f = f
+        reach = reach_problems(f, announce=_announce)  # nothing outside the file is read
+        if reach:
+            raise _BadFileError(reach[0].path, reach[0].message)
         self.file_size = _file_size(f)
         self.raw = raw_reader(f, data)
         self.manifest = _read_manifest(f, self.file_size, self.raw)  # raises _BadFileError
@@ -795,7 +800,9 @@ def verify_file(
             return checker.manifest is not None
 
     if isolate:
-        crash_test(check, where=p, error=error, advice=advice)
+        crash_test(
+            check, where=p, error=error, advice=advice, spawn=("read_whole", {"path": str(p)}, None)
+        )
     return check()
 
 
@@ -827,10 +834,32 @@ def crash_test_file(
     where: object,
     error: type[PrioctlError],
     advice: str,
+    path: str | os.PathLike[str] | None = None,
 ) -> bool:
     """:func:`crash_test` of reading a whole file: in the child, ``open_file()`` and read
     every object header, attribute, string and dataset (the bytes every reader of prioctl
-    reads, and the same HDF5 operations on them), without checksums."""
+    reads, and the same HDF5 operations on them), without checksums.
+
+    Given the file's ``path`` (or its bytes, ``data``), the child is a new Python process
+    where this one has other threads and cannot fork safely."""
+    job = _whole_read(open_file, data)
+    spawn: tuple[str, dict[str, str], bytes | None] | None = None
+    if data is not None:
+        spawn = ("read_whole", {}, data)
+    elif path is not None:
+        spawn = ("read_whole", {"path": str(path)}, None)
+    found: list[Any] = []
+    ran = crash_test(job, where=where, error=error, advice=advice, result=found, spawn=spawn)
+    if found and isinstance(found[0], list) and len(found[0]) == 2:
+        # the checksum manifest cannot be read: say so from the child's read, without
+        # reading it again here (a read of corrupt HDF5 data that came back in the child
+        # may hang in this process: what it does depends on memory the corruption points at)
+        raise_as(Problem(str(found[0][0]), str(found[0][1])), error, where, advice)
+    return ran
+
+
+def _whole_read(open_file: Callable[[], Any], data: bytes | None) -> Callable[[], object]:
+    """The crash test's job: open, then read everything a reader reads."""
 
     def job() -> list[str] | None:
         with open_file() as f:
@@ -843,14 +872,44 @@ def crash_test_file(
             read_all(checker)
         return None
 
-    found: list[Any] = []
-    ran = crash_test(job, where=where, error=error, advice=advice, result=found)
-    if found and isinstance(found[0], list) and len(found[0]) == 2:
-        # the checksum manifest cannot be read: say so from the child's read, without
-        # reading it again here (a read of corrupt HDF5 data that came back in the child
-        # may hang in this process: what it does depends on memory the corruption points at)
-        raise_as(Problem(str(found[0][0]), str(found[0][1])), error, where, advice)
-    return ran
+    return job
+
+
+def _spawned_read(args: Any, data: bytes | None) -> Callable[[Any], object]:
+    """:func:`_whole_read` as a job of a spawned check (``prioctl.io.layout.Spawn``)."""
+    import io
+
+    import h5py
+
+    from prioctl.io.h5open import open_readonly
+
+    if data is not None:
+        buf = data
+
+        def open_file() -> Any:
+            return h5py.File(io.BytesIO(buf), "r")
+    else:
+        p = Path(str(args["path"]))
+
+        def open_file() -> Any:
+            return open_readonly(p, PrioctlError)
+
+    return _child_job(_whole_read(open_file, data))
+
+
+def _child_job(job: Callable[[], object]) -> Callable[[Any], object]:
+    """``job`` as run in a child: each read announced on the sink, errors dropped (the
+    caller meets them again, in its process), warnings silenced."""
+
+    def child(sink: Any) -> object:
+        global _STEP
+        _STEP = lambda path: sink.step("read", path)  # noqa: E731
+        warnings.simplefilter("ignore")
+        with contextlib.suppress(Exception):
+            return job()
+        return None
+
+    return child
 
 
 def crash_test(
@@ -860,32 +919,28 @@ def crash_test(
     error: type[PrioctlError],
     advice: str,
     result: list[Any] | None = None,
+    spawn: tuple[str, Any, bytes | None] | None = None,
 ) -> bool:
-    """Run ``job`` (a whole read of a file) once in a forked child, where that is safe.
+    """Run ``job`` (a whole read of a file) once in a child process, where that is possible.
 
-    The child's errors are dropped: the caller then reads the file in its own process and
-    meets the same errors itself.  What ``job`` returned (plain data, sent as JSON) is
-    appended to ``result`` when given.  A crash (a signal) or a stall of the child
-    (no read announced for ``prioctl.io.layout._STALL_SECONDS``) is ``error``, naming the
-    member that was being read.
+    The child is forked; where this process has other threads (a fork is then unsafe), it
+    is a new Python process running the job ``spawn`` names (``(name, args, bytes)``, see
+    ``prioctl.io.layout.Spawn``), or, without ``spawn``, there is no child.  The child's
+    errors are dropped: the caller then reads the file in its own process and meets the
+    same errors itself.  What ``job`` returned (plain data, sent as JSON) is appended to
+    ``result`` when given.  A crash (a signal) or a stall of the child (no read announced
+    for ``prioctl.io.layout._STALL_SECONDS``) is ``error``, naming the member that was
+    being read.
 
     Returns:
-        Whether the job ran in a child (False: forking is not possible or not safe here).
+        Whether the job ran in a child (False: no child process is possible here).
     """
     from prioctl.io import layout
 
-    if not layout._can_isolate():
+    how = layout.Spawn(*spawn) if spawn is not None else None
+    if not layout._can_isolate(how):
         return False
-
-    def child(sink: Any) -> object:
-        global _STEP
-        _STEP = lambda path: sink.step("read", path)  # noqa: E731
-        warnings.simplefilter("ignore")
-        with contextlib.suppress(Exception):  # the caller meets it again, in its process
-            return job()
-        return None
-
-    finished, _, outcome, last, stop = layout._run_child(child, {})
+    finished, _, outcome, last, stop = layout._run_child(_child_job(job), {}, how)
     if finished:
         if result is not None and outcome is not None:
             result.append(outcome)

@@ -236,7 +236,14 @@ def load_law(
         return _open(p) if data is None else _open_bytes(data, p)
 
     if isolate:
-        integrity.crash_test_file(open_file, data, where=p, error=LawFileError, advice=ADVICE)
+        integrity.crash_test_file(
+            open_file,
+            data,
+            where=p,
+            error=LawFileError,
+            advice=ADVICE,
+            path=None if data is not None else p,
+        )
     law = _read_law(open_file(), p, validate, kernel_dtype, data)
     if robot_sha256 is not None:
         law.check_robot(robot_sha256, allow_mismatch=allow_robot_mismatch)

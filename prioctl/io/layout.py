@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import functools
 import gc
 import json
 import math
@@ -1020,10 +1021,30 @@ class _Walker:
 # --------------------------------------------------------------------------- isolation
 
 
-def _can_isolate() -> bool:
-    """Whether a check can run in a forked child (Linux, no other Python threads)."""
+def _can_fork() -> bool:
+    """Whether a check can run in a forked child (Linux, no other Python threads: a child
+    forked while another thread holds a lock, of malloc or of the HDF5 library, may wait
+    for it for ever)."""
     linux = hasattr(os, "fork") and sys.platform.startswith("linux")
     return linux and threading.active_count() == 1
+
+
+def _can_isolate(spawn: Spawn | None = None) -> bool:
+    """Whether a check can run in a child process: forked (:func:`_can_fork`), or, given
+    how to start it afresh (``spawn``), a new Python process (Linux, any threads)."""
+    if _can_fork():
+        return True
+    return spawn is not None and sys.platform.startswith("linux") and bool(sys.executable)
+
+
+class Spawn(NamedTuple):
+    """How to run a check in a new Python process, where forking is not safe (this process
+    has other threads): the name of a job in :data:`_SPAWN_JOBS`, its arguments (JSON) and
+    bytes sent on the child's standard input (a file given as bytes)."""
+
+    job: str
+    args: Mapping[str, object]
+    data: bytes | None = None
 
 
 def _signal_name(number: int) -> str:
@@ -1033,7 +1054,9 @@ def _signal_name(number: int) -> str:
         return f"signal {number}"
 
 
-def _isolated(job: Callable[[_Sink], object], isolate: bool) -> tuple[list[Issue], object]:
+def _isolated(
+    job: Callable[[_Sink], object], isolate: bool, spawn: Spawn | None = None
+) -> tuple[list[Issue], object]:
     """Run a check, in a forked child when possible, so that a crash or a hang of the HDF5
     library on a corrupt file becomes an issue at the path being read.
 
@@ -1043,7 +1066,7 @@ def _isolated(job: Callable[[_Sink], object], isolate: bool) -> tuple[list[Issue
     Returns:
         The issues and the job's result (``None`` when it did not finish).
     """
-    if not (isolate and _can_isolate()):
+    if not (isolate and _can_isolate(spawn)):
         sink = _Sink({})
         try:
             return sink.issues, job(sink)
@@ -1052,7 +1075,7 @@ def _isolated(job: Callable[[_Sink], object], isolate: bool) -> tuple[list[Issue
             return sink.issues, None
     skip: dict[str, tuple[str, str]] = {}
     for _ in range(_MAX_RERUNS + 1):
-        finished, issues, result, last, stop = _run_child(job, skip)
+        finished, issues, result, last, stop = _run_child(job, skip, spawn)
         if finished:
             return issues, result
         why = stop.text()
@@ -1087,23 +1110,61 @@ class _Stop(NamedTuple):
         return f"the validating process stopped with status {self.code}"
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+@functools.cache
+def _prctl() -> Callable[..., int] | None:
+    """libc's ``prctl`` (Linux), looked up once in the parent; None where there is none."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return cast("Callable[..., int]", libc.prctl)
+    except (ImportError, OSError, AttributeError):
+        return None
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a forked child: be killed (SIGKILL) when the parent ends, however it ends
+    (``PR_SET_PDEATHSIG``; SIGKILL of the parent included), and end now if it already
+    has (it died between the fork and the ``prctl``: the child is the init's already)."""
+    prctl = _prctl()
+    if prctl is not None:
+        prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:
+        os._exit(70)
+
+
 def _run_child(
-    job: Callable[[_Sink], object], skip: Mapping[str, tuple[str, str]]
+    job: Callable[[_Sink], object],
+    skip: Mapping[str, tuple[str, str]],
+    spawn: Spawn | None = None,
 ) -> tuple[bool, list[Issue], object, tuple[str, str] | None, _Stop]:
-    """One forked run: (finished, issues, result, last step announced, how it stopped)."""
+    """One run in a child: (finished, issues, result, last step announced, how it stopped).
+
+    The child is forked (:func:`_can_fork`), else started afresh from ``spawn``
+    (:func:`_spawned_main`).  It dies with this process, however that ends
+    (:func:`_die_with_parent`), and is reaped here on every path (finished, crashed,
+    stalled, interrupted)."""
+    parent = os.getpid()
+    _prctl()  # looked up before the fork: the child does nothing it need not
     read_fd, write_fd = os.pipe()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork" (3.12+)
-        pid = os.fork()
+    proc = None
+    if not _can_fork():
+        if spawn is None:
+            raise RuntimeError("a check in a child needs fork or a Spawn")
+        proc = _spawn(spawn, skip, parent, write_fd)
+        pid = proc.pid
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork"
+            pid = os.fork()
     if pid == 0:  # the child: never returns, never runs atexit handlers (HDF5's included)
         code = 0
         try:
-            faulthandler.disable()  # a crash is reported by the parent, not dumped here
-            gc.disable()  # short-lived: a collection would copy every page of the heap
-            import resource  # POSIX only, as is fork
-
-            with contextlib.suppress(OSError, ValueError):  # a crash leaves no core file
-                resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+            _die_with_parent(parent)
+            _quiet_child()
             os.close(read_fd)
             sink = _Sink(skip, write_fd)
             try:
@@ -1147,7 +1208,11 @@ def _run_child(
         if not finished and not stalled:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-        _, status = os.waitpid(pid, 0)
+        if proc is not None:
+            proc.wait()
+            status = _wait_status(proc.returncode)
+        else:
+            _, status = os.waitpid(pid, 0)
     if stalled:
         stop = _Stop(True, None, None)
     elif os.WIFSIGNALED(status):
@@ -1157,10 +1222,131 @@ def _run_child(
     return finished, issues, result, last, stop
 
 
+def _quiet_child() -> None:
+    """A child's setup: a crash is reported by the parent (no dump, no core file), and no
+    garbage collection (short-lived; in a forked child it would copy every page)."""
+    faulthandler.disable()
+    gc.disable()
+    import resource  # POSIX only, as are fork and prctl
+
+    with contextlib.suppress(OSError, ValueError):
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+
+
+def _wait_status(returncode: int) -> int:
+    """A ``waitpid`` status from a :class:`subprocess.Popen` return code."""
+    if returncode < 0:
+        return -returncode  # WIFSIGNALED, WTERMSIG = the signal
+    return (returncode & 0xFF) << 8
+
+
+def _spawn(spawn: Spawn, skip: Mapping[str, tuple[str, str]], parent: int, fd: int) -> Any:
+    """Start :func:`_spawned_main` in a new Python process that writes to ``fd``."""
+    import subprocess
+
+    import prioctl
+
+    spec = {
+        "job": spawn.job,
+        "args": dict(spawn.args),
+        "skip": {k: list(v) for k, v in skip.items()},
+        "parent": parent,
+        "fd": fd,
+        "stdin": spawn.data is not None,
+    }
+    root = str(Path(prioctl.__file__).resolve().parent.parent)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(x for x in (root, env.get("PYTHONPATH", "")) if x)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from prioctl.io.layout import _spawned_main; _spawned_main()"],
+        stdin=subprocess.PIPE if spawn.data is not None else subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        pass_fds=(fd,),
+        env={**env, "PRIOCTL_SPAWNED_CHECK": json.dumps(spec)},
+        close_fds=True,
+    )
+    if spawn.data is not None and proc.stdin is not None:
+        with contextlib.suppress(BrokenPipeError):  # it died already: the parent sees how
+            proc.stdin.write(spawn.data)
+        with contextlib.suppress(BrokenPipeError):
+            proc.stdin.close()
+    return proc
+
+
+def _spawned_main() -> None:
+    """The entry of a spawned check: run the job its spec names, as a forked child would
+    (the protocol of :class:`_Sink` on the inherited pipe), then leave at once."""
+    code = 0
+    try:
+        spec = json.loads(os.environ["PRIOCTL_SPAWNED_CHECK"])
+        _die_with_parent(int(spec["parent"]))
+        _quiet_child()
+        data = sys.stdin.buffer.read() if spec["stdin"] else None
+        skip = {str(k): (str(v[0]), str(v[1])) for k, v in spec["skip"].items()}
+        sink = _Sink(skip, int(spec["fd"]))
+        try:
+            outcome = _SPAWN_JOBS[spec["job"]](spec["args"], data)(sink)
+        except Exception as exc:
+            sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
+            outcome = None
+        sink.send({"result": outcome, "done": True})
+    except BaseException:
+        code = 70
+    finally:
+        os._exit(code)
+
+
+def _validate_file_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
+    p, expect = Path(str(args["path"])), args.get("expect")
+
+    def job(sink: _Sink) -> None:
+        _with_file(p, sink, lambda h5: _check_open(h5, expect, sink))
+
+    return job
+
+
+def _file_format_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
+    p = Path(str(args["path"]))
+
+    def job(sink: _Sink) -> str | None:
+        return cast("str | None", _with_file(p, sink, lambda h5: _read_format(h5, sink)[0]))
+
+    return job
+
+
+def _read_whole_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
+    from prioctl.io import integrity
+
+    return integrity._spawned_read(args, data)
+
+
+_SPAWN_JOBS: dict[str, Callable[[Mapping[str, Any], bytes | None], Callable[[_Sink], object]]] = {
+    "validate_file": _validate_file_job,
+    "file_format": _file_format_job,
+    "read_whole": _read_whole_job,
+}
+"""The checks a spawned process can run, by name (see :class:`Spawn`)."""
+
+
 # --------------------------------------------------------------------------- public checks
 
 
-def _walk(h5: Any, layout: Mapping[str, Any], sink: _Sink) -> None:
+def _reach(h5: Any, sink: _Sink) -> bool:
+    """Add an issue for every object of ``h5`` that reaches outside the file
+    (:func:`prioctl.io.contained.reach_problems`, from metadata alone); whether any did
+    (then nothing of the file is read)."""
+    from prioctl.io.contained import reach_problems
+
+    problems = reach_problems(h5, announce=lambda path: sink.step("reach", path))
+    for problem in problems:
+        sink.add(Issue(problem.path, problem.message))
+    return bool(problems)
+
+
+def _walk(h5: Any, layout: Mapping[str, Any], sink: _Sink, *, reach: bool = True) -> None:
+    if reach and _reach(h5, sink):
+        return
     walker = _Walker(h5, layout, sink)
     try:
         gpath = str(h5.name) if h5.name else "/"
@@ -1264,11 +1450,13 @@ def _check_open(h5: Any, expect: str | None, sink: _Sink) -> None:
         if other_kind or other_version:
             sink.add(Issue(path, f"this is a {value} file, expected a {expect} file"))
             return
+    if _reach(h5, sink):
+        return  # nothing of a file that reaches outside itself is read
     if value is not None and value in SUPPORTED_FORMATS:
-        _walk(h5, load_layout(value), sink)
+        _walk(h5, load_layout(value), sink, reach=False)
         _check_integrity(h5, sink)
     elif expected is not None and parsed is None:
-        _walk(h5, load_layout(expected), sink)  # reports the bad format itself
+        _walk(h5, load_layout(expected), sink, reach=False)  # reports the bad format itself
     elif problem is not None:
         sink.add(problem)
     elif value is not None:
@@ -1299,6 +1487,12 @@ def _check_integrity(h5: Any, sink: _Sink) -> None:
 def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
     """Open ``path`` read-only, ``use`` it and close it; failures are issues at ``/``."""
     if not sink.step("open", "/"):
+        return None
+    from prioctl.io.h5open import not_a_regular_file
+
+    odd = not_a_regular_file(path)
+    if odd is not None and not path.is_dir():  # a folder: _open_problem says so
+        sink.add(Issue("/", odd.removeprefix(f"{path} is ")))
         return None
     try:
         h5 = h5py.File(path, "r")
@@ -1342,12 +1536,9 @@ def validate_file(
     """
     if expect is not None:
         latest_format(expect)
-    p = Path(path)
-
-    def job(sink: _Sink) -> None:
-        _with_file(p, sink, lambda h5: _check_open(h5, expect, sink))
-
-    return _isolated(job, isolate)[0]
+    args = {"path": str(Path(path)), "expect": expect}
+    job = _validate_file_job(args, None)
+    return _isolated(job, isolate, Spawn("validate_file", args))[0]
 
 
 def file_format(path: str | os.PathLike[str], *, isolate: bool = True) -> str | None:
@@ -1360,10 +1551,6 @@ def file_format(path: str | os.PathLike[str], *, isolate: bool = True) -> str | 
     Returns:
         The format name as stored (not necessarily a supported one).
     """
-    p = Path(path)
-
-    def job(sink: _Sink) -> str | None:
-        return cast("str | None", _with_file(p, sink, lambda h5: _read_format(h5, sink)[0]))
-
-    result = _isolated(job, isolate)[1]
+    args = {"path": str(Path(path))}
+    result = _isolated(_file_format_job(args, None), isolate, Spawn("file_format", args))[1]
     return result if isinstance(result, str) else None
