@@ -7,8 +7,12 @@ What a simulated teacher knows and a log does not is derived, by stated rules:
 
 * **Joints** are matched by name to the preset's robot (``joints=`` gives the log's names
   for the robot's joints, in the robot's order).  Positions are radians: a joint whose
-  values leave the model's joint range (by more than 0.1 rad) is refused, as degrees when
-  they would fit the range in degrees.
+  values leave the model's joint range (by more than 0.1 rad) is refused, as degrees only
+  when radians cannot be (a value beyond a turn, 2π) and the whole log fits the ranges
+  in degrees, else as a log of another robot (the first sample outside, by how much).
+  Logged velocities are refused when their ratio to the positions' derivative says they
+  are not rad/s (:func:`_check_velocity_units`), the time column when its rate is not a
+  robot log's in seconds (:func:`_check_time_units`).
 * **Velocities** q̇: the log's, else the Savitzky–Golay first derivative of q
   (``scipy.signal.savgol_filter``, window ``sg_window`` samples, polynomial order
   ``sg_order``, on each run of evenly spaced samples).
@@ -77,6 +81,12 @@ PAUSE_RULE = (
 TORQUE_LIMIT_TOL = 1e-9  # [N m] a logged torque this close to its limit counts as clipped
 MIN_RATE, MAX_RATE = 1.0, 1e5  # [Hz] sample rates a robot log may have
 _LIMIT_SLACK = 0.1  # [rad] positions may leave the model's joint range by this much
+_TURN = 2 * np.pi + _LIMIT_SLACK  # [rad] beyond this no revolute joint's radians go
+# t in these units, read as seconds, is this many times too large (the rate too small)
+_TIME_UNITS = (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9))
+VELOCITY_FIT = 0.9  # logged q̇ and dq/dt this correlated: their ratio is read as units
+DEG_GAIN_TOL = 0.1  # q̇ within 10 % of 180/π × dq/dt: degrees per second
+VELOCITY_GAIN = 2.0  # q̇ beyond this × (or below 1/this ×) dq/dt: not rad/s of q
 
 
 class LogImportError(PrioctlError):
@@ -154,48 +164,180 @@ def _match_joints(
     )
 
 
-def _check_units(log: JointLog, robot: Robot) -> None:
-    """Refuse positions outside the robot's joint range (by more than a small slack),
-    saying so when they would fit it as degrees."""
-    lo, hi = robot.lower, robot.upper
-    for k, name in enumerate(log.joints):
-        col = log.q[:, k]
-        out = np.flatnonzero((col < lo[k] - _LIMIT_SLACK) | (col > hi[k] + _LIMIT_SLACK))
-        if not out.size:
-            continue
-        i = int(out[0])
-        as_rad = np.deg2rad(col)
-        if np.all(as_rad >= lo[k] - _LIMIT_SLACK) and np.all(as_rad <= hi[k] + _LIMIT_SLACK):
-            raise LogImportError(
-                f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g}, outside the joint's "
-                f"range [{lo[k]:g}, {hi[k]:g}] rad; it looks like degrees: prioctl reads "
-                "radians (convert with numpy.deg2rad)"
-            )
+def _log_names(log: JointLog, joints: Sequence[str] | None) -> tuple[str, ...]:
+    """The log's own names of the robot's joints (what its columns are called)."""
+    return tuple(joints) if joints is not None else log.joints
+
+
+def _column(prefix: str, log_name: str, robot_name: str) -> str:
+    """``q_j4``, or ``q_panda_joint4 (the robot's j4)`` when the log names it otherwise."""
+    col = f"{prefix}_{log_name}"
+    return col if log_name == robot_name else f"{col} (the robot's {robot_name})"
+
+
+def _at(log: JointLog, i: int) -> str:
+    """`` at sample 17 (t = 0.034 s)``: the sample's index and time, for a message that
+    already names where it is in the file (a line, a message) when that is not the index."""
+    t0, ti = float(log.t[0]), float(log.t[i])
+    when = f"t = {ti - t0:.4g} s after the first sample" if abs(t0) >= 1e4 else f"t = {ti:.4g} s"
+    return f" ({when})" if log.where(i) == f"sample {i}" else f" at sample {i} ({when})"
+
+
+def _outside(v: float, lo: float, hi: float) -> str:
+    """``1.38 rad below`` / ``0.2 rad above`` the range [lo, hi]."""
+    return f"{lo - v:.3g} rad below" if v < lo else f"{v - hi:.3g} rad above"
+
+
+def _hz(rate: float) -> str:
+    if rate >= 1e6:
+        return f"{rate / 1e6:.4g} MHz"
+    return f"{rate / 1e3:.4g} kHz" if rate >= 1e3 else f"{rate:.4g} Hz"
+
+
+def _check_time_units(log: JointLog) -> float:
+    """The log's control rate [Hz] (1 / median time step), refusing a time column whose
+    rate is not a robot log's (:data:`MIN_RATE` to :data:`MAX_RATE`).  It is called
+    milliseconds, microseconds or nanoseconds only when t read in that unit gives such a
+    rate (every unit that does is named)."""
+    step = float(np.median(np.diff(log.t)))
+    rate = 1.0 / step
+    if MIN_RATE <= rate <= MAX_RATE:
+        return rate
+    head = (
+        f"{log.path}: column t: the samples are a median {step:.6g} apart, {_hz(rate)} if t "
+        f"is in seconds, outside the {_hz(MIN_RATE)} to {_hz(MAX_RATE)} a robot log is "
+        "sampled at"
+    )
+    fits = [(u, rate * scale) for u, scale in _TIME_UNITS if MIN_RATE <= rate * scale <= MAX_RATE]
+    if fits:
+        units = " or ".join(u for u, _ in fits)
+        rates = ", ".join(f"{_hz(r)} in {u}" for u, r in fits)
         raise LogImportError(
-            f"{log.path}: {log.where(i)}: q_{name} is {col[i]:g} rad, outside the joint's "
-            f"range [{lo[k]:g}, {hi[k]:g}] rad of the robot; is it the same robot and the "
-            "same joint zero?"
+            f"{head}; it looks like {units} ({rates}): t must be in seconds, convert it"
         )
+    raise LogImportError(
+        f"{head}, in seconds or in {', '.join(u for u, _ in _TIME_UNITS)}: is t the time of "
+        "each sample? (t must be in seconds)"
+    )
 
 
-def _check_velocity_units(log: JointLog, runs: list[tuple[int, int]]) -> None:
-    """Refuse logged velocities that are the positions' derivative in degrees per second."""
+def _check_units(log: JointLog, preset: Preset, robot: Robot, joints: Sequence[str] | None) -> None:
+    """Refuse positions outside the robot's joint ranges (by more than
+    :data:`_LIMIT_SLACK`), telling degrees from another robot's radians.
+
+    Degrees are diagnosed only where radians cannot be: some value of the log beyond
+    :data:`_TURN` (more than a turn from zero: arms' joint ranges reach ±2π at most, UR's)
+    *and* every value of the log read as degrees inside the robot's ranges (a log is in
+    one unit).  A span beyond 2π is not taken as evidence: with every |q| ≤ 2π it only
+    adds spans of 2π to 4π, which joints of range ±2π have in radians.  So a log in
+    degrees of a robot whose joints stay within ±2π° (about ±6°) is not told from
+    radians: it gets the range message, which is true of it too; and a multi-turn joint
+    logged unwrapped is taken for degrees only when the whole log also fits as degrees.
+    The message names the first sample outside a range (over all joints), how far
+    outside it is, and the preset robot's joints.
+    """
+    lo, hi = robot.lower, robot.upper
+    q = log.q  # (T, n) [rad]
+    names = _log_names(log, joints)
+    robot_names = ", ".join(preset.joints)
+    another = (
+        f"outside this robot's range; is this a log of another robot (or other joint "
+        f"zeros)? (preset {preset.name!r} is {preset.mjcf_path.name}, joints {robot_names})"
+    )
+
+    def first_out(a: FloatArray) -> tuple[int, int] | None:
+        bad = (a < lo - _LIMIT_SLACK) | (a > hi + _LIMIT_SLACK)
+        rows = np.flatnonzero(bad.any(axis=1))
+        if not rows.size:
+            return None
+        i = int(rows[0])
+        return i, int(np.flatnonzero(bad[i])[0])
+
+    out = first_out(q)
+    if out is None:
+        return
+    turns = np.flatnonzero((np.abs(q) > _TURN).any(axis=1))
+    if not turns.size:  # plausible radians: another robot's (or another zero's)
+        i, k = out
+        v = float(q[i, k])
+        raise LogImportError(
+            f"{log.path}: {log.where(i)}: {_column('q', names[k], log.joints[k])} is {v:.4g} "
+            f"rad{_at(log, i)}, {_outside(v, lo[k], hi[k])} the joint's range "
+            f"[{lo[k]:g}, {hi[k]:g}] rad: {another}"
+        )
+    deg = np.deg2rad(q)
+    out_deg = first_out(deg)
+    i = int(turns[0])
+    k = int(np.flatnonzero(np.abs(q[i]) > _TURN)[0])
+    v = float(q[i, k])
+    if out_deg is None:
+        raise LogImportError(
+            f"{log.path}: {log.where(i)}: {_column('q', names[k], log.joints[k])} is {v:g}"
+            f"{_at(log, i)}: as radians more than a turn (2π) from zero, beyond any revolute "
+            "joint's range, and every position of the log read as degrees fits the robot's "
+            "ranges: it looks like degrees; prioctl reads radians (convert with numpy.deg2rad)"
+        )
+    j, m = out_deg
+    w = float(q[j, m])
+    raise LogImportError(
+        f"{log.path}: {log.where(j)}: {_column('q', names[m], log.joints[m])} is {w:g}"
+        f"{_at(log, j)}; values beyond a turn (2π) in radians (q_{names[k]} is {v:g} at "
+        f"{log.where(i)}) look like degrees, but {w:g}° = {float(deg[j, m]):.4g} rad is "
+        f"{_outside(float(deg[j, m]), lo[m], hi[m])} the joint's range "
+        f"[{lo[m]:g}, {hi[m]:g}] rad too: {another}"
+    )
+
+
+def _check_velocity_units(
+    log: JointLog, runs: list[tuple[int, int]], joints: Sequence[str] | None
+) -> None:
+    """Refuse logged velocities that are not rad/s of the logged positions.
+
+    For each joint that moves, the least-squares gain of q̇ on dq/dt (``numpy.gradient``
+    on each run) is read only when the two agree in shape (correlation at least
+    :data:`VELOCITY_FIT`): degrees per second when the gain is within
+    :data:`DEG_GAIN_TOL` of 180/π, positions in degrees and velocities in rad/s near
+    π/180, anything else outside [1/:data:`VELOCITY_GAIN`, :data:`VELOCITY_GAIN`] (a sign
+    flip, motor-side velocities through a gear) as velocities that are not the positions'
+    derivative.  The size of the velocities alone is no evidence: another robot's rad/s
+    can be any size this robot's limits are not.
+    """
     assert log.qd is not None
+    names = _log_names(log, joints)
     dq = np.empty_like(log.q)
     for a, b in runs:
         if b - a < 2:
             dq[a:b] = 0.0
             continue
         dq[a:b] = np.gradient(log.q[a:b], log.t[a:b], axis=0)
+    deg = float(np.rad2deg(1.0))
     for k, name in enumerate(log.joints):
         d, v = dq[:, k], log.qd[:, k]
-        if float(np.sqrt(np.mean(d * d))) < 1e-6:
+        dd, vv = float(np.dot(d, d)), float(np.dot(v, v))
+        if np.sqrt(dd / len(d)) < 1e-6 or vv == 0.0:
             continue  # a joint that does not move tells nothing
-        gain = float(np.dot(v, d) / np.dot(d, d))  # least-squares qd ≈ gain · dq/dt
-        if abs(gain / np.rad2deg(1.0) - 1.0) < 0.2:
+        fit = float(np.dot(v, d)) / np.sqrt(dd * vv)  # cosine of q̇ and dq/dt over the log
+        if abs(fit) < VELOCITY_FIT:
+            continue  # no clear linear relation: the gain would be noise
+        gain = float(np.dot(v, d)) / dd  # least-squares qd ≈ gain · dq/dt
+        col = _column("qd", names[k], name)
+        head = f"{log.path}: column {col}: it is {gain:.4g} × the derivative of q_{names[k]}"
+        if abs(gain / deg - 1.0) < DEG_GAIN_TOL:
             raise LogImportError(
-                f"{log.path}: qd_{name} is {gain:.1f} × the derivative of q_{name}: it looks "
-                "like degrees per second; prioctl reads rad/s: convert with numpy.deg2rad"
+                f"{head}, as degrees per second would be (180/π = {deg:.4g}): it looks like "
+                "degrees per second; prioctl reads rad/s: convert with numpy.deg2rad"
+            )
+        if abs(gain * deg - 1.0) < DEG_GAIN_TOL:
+            raise LogImportError(
+                f"{head}, as rad/s of positions in degrees would be (π/180 = {1 / deg:.4g}): "
+                "it looks like q in degrees; prioctl reads radians: convert q with "
+                "numpy.deg2rad"
+            )
+        if not 1.0 / VELOCITY_GAIN <= gain <= VELOCITY_GAIN:
+            raise LogImportError(
+                f"{head}, not about 1 × as rad/s of those positions would be (within "
+                f"{1 / VELOCITY_GAIN:g} to {VELOCITY_GAIN:g} ×): is it another joint's, the "
+                "motor side, or in other units?"
             )
 
 
@@ -402,15 +544,9 @@ def build_recording(
             f"{log.path}: {n} samples, fewer than the {need} a fit needs (one per feature of "
             f"the single model: {need - 2 * nv - 1} task accelerations, q̇, q and 1); log longer"
         )
-    _check_units(log, robot)
+    rate = _check_time_units(log)  # first: the units messages give times in seconds
+    _check_units(log, preset, robot, joints)
     runs = _runs(log.t)
-    rate = 1.0 / float(np.median(np.diff(log.t)))
-    if not MIN_RATE <= rate <= MAX_RATE:
-        raise LogImportError(
-            f"{log.path}: the samples are {1.0 / rate:g} apart in t, i.e. {rate:g} Hz; t must "
-            f"be in seconds (a robot log is sampled at {MIN_RATE:g} Hz to {MAX_RATE:g} Hz): "
-            "convert milliseconds or nanoseconds to seconds"
-        )
     differentiate = log.qd is None or (log.qdd is None and log.tau is None)
     if isinstance(sg_order, bool) or not isinstance(sg_order, (int, np.integer)) or sg_order < 2:
         raise InvalidParameterError("sg_order", "import", "an integer ≥ 2", sg_order)
@@ -436,7 +572,7 @@ def build_recording(
     q = log.q
     resampled = 0
     if log.qd is not None:
-        _check_velocity_units(log, runs)
+        _check_velocity_units(log, runs, joints)
         qd, vel_source = log.qd, "logged"
     else:
         (qd, resampled), vel_source = _savgol(q, log.t, runs, window, sg_order, 1), "savgol"
