@@ -152,16 +152,16 @@ def reach_problems(
 
     def group(gid: Any, path: str, depth: int) -> None:
         nonlocal count
-        links: list[tuple[bytes, int]] = []
+        links: list[tuple[bytes, int, int]] = []
         note(path)
         try:
-            gid.links.iterate(lambda name, info: links.append((name, info.type)), info=True)
+            gid.links.iterate(lambda name, i: links.append((name, i.type, i.u)), info=True)
         except _ERRORS as exc:
             raise _UnreadableError(path, exc) from None
         count += len(links)
         if count > _MAX_OBJECTS or depth > _MAX_DEPTH:
             return  # the readers' walk names this (too many members, or too deep)
-        for name, link_type in links:
+        for name, link_type, address in links:
             sub = f"{path.rstrip('/')}/{_text(name)}"
             if link_type == h5l.TYPE_SOFT:
                 continue
@@ -190,15 +190,15 @@ def reach_problems(
                 continue
             note(sub)
             try:
-                info = h5o.get_info(gid, name)
-                if info.type == h5o.TYPE_GROUP:
-                    if info.addr in seen:
+                obj = h5o.open(gid, name)
+                if isinstance(obj, h5g.GroupID):
+                    if address in seen and h5o.get_info(obj).addr == address:
                         continue  # a second link to a group: the readers' walk names it
-                    seen.add(info.addr)
-                    child = h5g.open(gid, name)
-                elif info.type == h5o.TYPE_DATASET:
+                    seen.add(address)
+                    child = obj
+                elif isinstance(obj, h5d.DatasetID):
                     child = None
-                    problem = _dataset_problem(h5d.open(gid, name), budget)
+                    problem = _dataset_problem(obj, budget)
                     if problem is not None:
                         out.append(Reach(sub, problem))
                 else:
