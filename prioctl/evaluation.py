@@ -905,12 +905,10 @@ def law_file_bytes(law: PrioritizedLaw) -> bytes:
 
 def save_trajectories(evaluation: Evaluation, path: str | os.PathLike[str]) -> Path:
     """Write the episodes' trajectories (``keep_trajectories=True``) to an HDF5 file."""
-    import h5py
-
-    from prioctl.io.atomic import atomic_path
+    from prioctl.io.atomic import atomic_h5
 
     final = Path(path)
-    with atomic_path(final) as tmp, h5py.File(tmp, "w") as f:
+    with atomic_h5(final) as f:
         f.attrs["prioctl_format"] = "trajectories/1"
         f.attrs["controller"] = evaluation.controller
         for k, ep in enumerate(evaluation.episodes):

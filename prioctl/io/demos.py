@@ -257,15 +257,15 @@ def write_demos(
     primitive the other groups have no trace of is refused by :func:`record` before any
     work is done.  The file's checksum manifest is computed anew over everything it holds,
     so an appended-to file written before prioctl had checksums has them afterwards.
-    """
-    from prioctl.io.atomic import atomic_path
 
-    h5py = _h5()
+    The file is built in memory and written whole (:func:`prioctl.io.atomic.atomic_h5`): a
+    full disk is one :class:`~prioctl.io.atomic.DiskFullError` and leaves ``path`` as it
+    was.
+    """
+    from prioctl.io.atomic import atomic_h5
+
     final = Path(path)
-    with (
-        atomic_path(final, copy_from=final if append else None) as tmp,
-        h5py.File(tmp, "r+" if append else "w", libver=integrity.WRITE_LIBVER) as f,
-    ):
+    with atomic_h5(final, append=append, libver=integrity.WRITE_LIBVER) as f:
         if append:
             _check_kept(f, final)
         else:
@@ -280,9 +280,11 @@ def write_demos(
 
 
 def _check_kept(f: Any, final: Path) -> None:
-    """Refuse to append to a file whose checksums fail (its data would be kept)."""
+    """Refuse to append to a file whose checksums fail (its data would be kept).  ``f`` is
+    the file in memory, unchanged yet: its image is the file's bytes (a copy, held while
+    the check runs), which the checker reads string lengths from."""
     try:
-        checker = integrity.Checker(f)
+        checker = integrity.Checker(f, data=f.id.get_file_image())
         problems = checker.problems()
     except integrity._BadFileError as exc:
         problems = [exc.problem]

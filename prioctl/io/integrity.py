@@ -806,14 +806,15 @@ def add_checksums(path: str | os.PathLike[str]) -> int:
     Returns:
         The number of members covered.
     """
-    import h5py
-
-    from prioctl.io.atomic import atomic_path
+    from prioctl.io.atomic import atomic_h5
     from prioctl.io.h5open import open_readonly
 
+    # The file is changed in memory and written whole (atomic_h5): a full disk is one
+    # DiskFullError, and SIGTERM while it runs (from Python, with the default handler)
+    # removes the temporary before the process ends by it.
     p = Path(path)
     open_readonly(p, PrioctlError).close()
-    with atomic_path(p, copy_from=p) as tmp, h5py.File(tmp, "r+") as f:
+    with atomic_h5(p, append=True) as f:
         return write_manifest(f)
 
 

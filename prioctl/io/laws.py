@@ -48,11 +48,13 @@ def _attr_value(v: Any) -> Any:
 
 def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
     """Write ``law`` atomically to ``path`` (also ``law.save(path)``), with the checksum
-    manifest of :mod:`prioctl.io.integrity` over everything the file holds."""
+    manifest of :mod:`prioctl.io.integrity` over everything the file holds.  Built in
+    memory and written whole (:func:`prioctl.io.atomic.atomic_h5`): a full disk is one
+    :class:`~prioctl.io.atomic.DiskFullError`."""
     import h5py
 
     import prioctl
-    from prioctl.io.atomic import atomic_path
+    from prioctl.io.atomic import atomic_h5
     from prioctl.laws.settings import RULES, SCALINGS
 
     str_dt = h5py.string_dtype()
@@ -63,10 +65,7 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
 
             raise UnknownNameError(key, meta[key], valid, where="the law's meta")
     final = Path(path)
-    with (
-        atomic_path(final) as tmp,
-        h5py.File(tmp, "w", track_order=True, libver=integrity.WRITE_LIBVER) as f,
-    ):
+    with atomic_h5(final, track_order=True, libver=integrity.WRITE_LIBVER) as f:
         f.attrs["prioctl_format"] = FORMAT
         f.attrs["prioctl_version"] = prioctl.__version__
         f.attrs["created_utc"] = str(meta.get("created_utc", ""))
