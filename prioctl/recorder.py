@@ -140,6 +140,8 @@ def record(
 
     Raises:
         PrioctlError: bad arguments or output (checked before anything is simulated).
+        DiskFullError: less free space than the file needs (also checked before), or the
+            disk filled while writing (the output is then left as it was).
     """
     pre = preset if isinstance(preset, Preset) else load_preset(preset)
     seconds = pre.record.seconds if seconds is None else float(seconds)
@@ -185,6 +187,12 @@ def record(
             )
     elif append:
         append = False  # nothing to append to: write a new file
+    from prioctl.io.atomic import check_free_space
+    from prioctl.io.demos import estimated_bytes
+
+    needed = estimated_bytes(pre, names, seconds, rate)
+    # the new file is written beside the old one, which stays until the rename
+    check_free_space(out, needed + (out.stat().st_size if append else 0))
     if pre.control_rate != rate:
         pre = _with_rate(pre, rate)
     from prioctl.sim import Simulation

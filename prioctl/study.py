@@ -629,7 +629,7 @@ def reproduce(
     study there is replaced only with ``force=True``.  ``executor`` plays every episode
     (e.g. a :class:`~prioctl.distributed.DaskExecutor`; ``config.jobs`` is then ignored).
     """
-    from prioctl.io.atomic import check_output_dir, staged_folder
+    from prioctl.io.atomic import check_free_space, check_output_dir, staged_folder
     from prioctl.preset import load_preset
 
     cfg = config or StudyConfig()
@@ -657,10 +657,41 @@ def reproduce(
             "preset", "reproduce", f"a level named {REAL!r}", list(ev.levels)
         )
     levels = [*ladder, REAL]
-    with staged_folder(final) as root:
+    needed = estimated_bytes(cfg)
+    check_free_space(final, needed)  # before hours of work, not after them
+    with staged_folder(final, size=needed) as root:
         report = _run(cfg, root, levels, ladder, progress, stamp, t0, executor)
     stamp(f"wrote {final}/: table.md, table.json, table.csv, *.png, levels.csv, sweep.csv")
     return report
+
+
+_LAW_BYTES = 60_000
+"""A linear law file of the default preset, about [B] (45–57 kB)."""
+_SUPPORT_BYTES = 200
+"""A kernel level's bytes per support sample, about [B] (its features and dual
+coefficients, and their share of the scaler)."""
+_REPORT_BYTES = 1_000_000
+"""The tables and figures of a study, about [B] (450 kB for ``--quick``)."""
+
+
+def estimated_bytes(cfg: StudyConfig) -> int:
+    """About how large a study's folder is [B]: the recording
+    (:func:`prioctl.io.demos.estimated_bytes`), each row's law (n! orders and the single
+    model, per model; a kernel law's levels hold their support samples) and the report.
+    5.2 MB for ``--quick``, whose folder is 4.5 MB."""
+    from prioctl.io.demos import estimated_bytes as demos_bytes
+    from prioctl.preset import load_preset
+
+    pre = load_preset("bouncing")
+    names = pre.primitive_names
+    total = demos_bytes(pre, names, cfg.seconds, pre.control_rate) + _REPORT_BYTES
+    orders = math.factorial(len(names))
+    for _, settings in cfg.models():
+        support = settings.max_support if settings.model == "kernel" else 0
+        support = support or 0
+        total += orders * (_LAW_BYTES + len(names) * support * _SUPPORT_BYTES)
+        total += _LAW_BYTES + support * _SUPPORT_BYTES  # the single model: one level
+    return total
 
 
 def _run(

@@ -240,6 +240,27 @@ def check_append_target(
         )
 
 
+_HEADER_BYTES = 256_000
+"""What a demos file holds besides its samples and embedded texts, about [B] (the teacher,
+the manifest, chunk indices and partly filled chunks: 117–267 kB in the default files)."""
+
+
+def estimated_bytes(
+    preset: Preset, primitives: tuple[str, ...], seconds: float, rate: float
+) -> int:
+    """About how large a recording of ``primitives`` for ``seconds`` each at ``rate`` is
+    [B]: seconds × rate samples, each of t and the variant index, q, q̇, u, u₀ and τ, and
+    x, ẋ, ẍ and z of every primitive's task (float64), and the ``clipped`` flag; then the
+    embedded robot and preset texts.  Within 2 % of the written size for the default
+    recording (19.96 MB)."""
+    nq = len(preset.joints)
+    task_dims = sum(3 * len(spec.task.components) + 1 for spec in preset.primitives.values())
+    per_sample = 8 * (2 + 5 * nq + task_dims) + 1
+    samples = len(primitives) * round(seconds * rate)
+    texts = len(preset.text) + len(preset.mjcf_text) + len(preset.scene_text)
+    return samples * per_sample + texts + _HEADER_BYTES
+
+
 def write_demos(
     path: str | os.PathLike[str],
     recordings: Mapping[str, Recording],
