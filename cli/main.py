@@ -102,6 +102,11 @@ class PrioctlGroup(click.Group):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             ctx.exit(141)  # 128 + SIGPIPE, as a shell reports a pipe's writer
         except OSError as exc:
+            import errno
+
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):  # a writer that did not say so
+                where = f"{exc.filename}: " if exc.filename else ""
+                raise click.ClickException(f"{where}no space left on device") from None
             where = f" {exc.filename}" if exc.filename else ""
             raise click.ClickException(f"{exc.strerror or exc}{where}") from None
 
