@@ -458,6 +458,7 @@ class _Mp4Writer:
 
         imageio_ffmpeg = importlib.import_module("imageio_ffmpeg")  # untyped: Any
 
+        self._path = path
         self._gen = imageio_ffmpeg.write_frames(
             str(path),
             size,
@@ -466,7 +467,9 @@ class _Mp4Writer:
             quality=7,
             macro_block_size=1,
             output_params=["-f", "mp4"],  # the temporary name has no .mp4 suffix
-            ffmpeg_log_level="error",
+            # quiet: ffmpeg's own lines would follow prioctl's; a failure of its writing
+            # (a full disk) is found by close(), whose check does not rely on them
+            ffmpeg_log_level="quiet",
         )
         self._gen.send(None)
 
@@ -474,7 +477,47 @@ class _Mp4Writer:
         self._gen.send(np.ascontiguousarray(frame))
 
     def close(self) -> None:
+        """Let ffmpeg finish, then check that it wrote a whole mp4: ffmpeg exits 0 even
+        when it could not write its index (``moov``), leaving a file no player opens."""
         self._gen.close()
+        if _mp4_complete(self._path):
+            return
+        # no room left? a write of our own says so as an OSError (ENOSPC), which
+        # atomic_path turns into its one line about the final name
+        with open(self._path, "ab") as fh:
+            fh.write(b"\0" * _PROBE_BYTES)
+            fh.flush()
+            os.fsync(fh.fileno())
+        raise RenderError(f"ffmpeg stopped before finishing the mp4 ({self._path.name})")
+
+
+_PROBE_BYTES = 65_536
+"""What an unfinished mp4's writer tries to add to tell a full disk [B]."""
+
+
+def _mp4_complete(path: Path) -> bool:
+    """Whether ``path`` is a sequence of whole top-level mp4 boxes with an ``mdat`` and a
+    ``moov`` (ISO/IEC 14496-12, 4.2: a 32-bit size, 1 for a 64-bit size that follows, 0 for
+    the rest of the file)."""
+    size = path.stat().st_size
+    kinds = set()
+    offset = 0
+    with open(path, "rb") as fh:
+        while offset < size:
+            fh.seek(offset)
+            head = fh.read(16)
+            if len(head) < 8:
+                return False
+            n = int.from_bytes(head[:4], "big")
+            if n == 1:
+                n = int.from_bytes(head[8:16], "big") if len(head) == 16 else 0
+            elif n == 0:
+                n = size - offset
+            if n < 8 or offset + n > size:
+                return False
+            kinds.add(head[4:8])
+            offset += n
+    return {b"mdat", b"moov"} <= kinds
 
 
 def render(

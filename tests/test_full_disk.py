@@ -405,3 +405,22 @@ def test_unreadable_inputs(tmp_path: Path, default_single: Path) -> None:
                 assert text.startswith("exit 2:"), (name, text)  # click's usage error
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_an_mp4_without_its_index_is_not_complete(tmp_path: Path) -> None:
+    """ffmpeg exits 0 on a full disk with the ``moov`` box unwritten: render checks."""
+    from prioctl.rendering import _mp4_complete
+
+    def box(kind: bytes, body: bytes) -> bytes:
+        return (8 + len(body)).to_bytes(4, "big") + kind + body
+
+    whole = box(b"ftyp", b"isom" * 3) + box(b"mdat", b"\1" * 500) + box(b"moov", b"\2" * 40)
+    f = tmp_path / "a.mp4"
+    for data, complete in [
+        (whole, True),
+        (whole[:-10], False),  # the index cut short
+        (whole[: -(8 + 40)], False),  # no index
+        (box(b"ftyp", b"isom") + b"\0\0\0\0mdat" + b"\1" * 30, False),  # no index
+    ]:
+        f.write_bytes(data)
+        assert _mp4_complete(f) is complete
