@@ -240,6 +240,27 @@ def check_append_target(
         )
 
 
+_HEADER_BYTES = 256_000
+"""What a demos file holds besides its samples and embedded texts, about [B] (the teacher,
+the manifest, chunk indices and partly filled chunks: 117–267 kB in the default files)."""
+
+
+def estimated_bytes(
+    preset: Preset, primitives: tuple[str, ...], seconds: float, rate: float
+) -> int:
+    """About how large a recording of ``primitives`` for ``seconds`` each at ``rate`` is
+    [B]: seconds × rate samples, each of t and the variant index, q, q̇, u, u₀ and τ, and
+    x, ẋ, ẍ and z of every primitive's task (float64), and the ``clipped`` flag; then the
+    embedded robot and preset texts.  Within 2 % of the written size for the default
+    recording (19.96 MB)."""
+    nq = len(preset.joints)
+    task_dims = sum(3 * len(spec.task.components) + 1 for spec in preset.primitives.values())
+    per_sample = 8 * (2 + 5 * nq + task_dims) + 1
+    samples = len(primitives) * round(seconds * rate)
+    texts = len(preset.text) + len(preset.mjcf_text) + len(preset.scene_text)
+    return samples * per_sample + texts + _HEADER_BYTES
+
+
 def write_demos(
     path: str | os.PathLike[str],
     recordings: Mapping[str, Recording],
@@ -257,15 +278,15 @@ def write_demos(
     primitive the other groups have no trace of is refused by :func:`record` before any
     work is done.  The file's checksum manifest is computed anew over everything it holds,
     so an appended-to file written before prioctl had checksums has them afterwards.
-    """
-    from prioctl.io.atomic import atomic_path
 
-    h5py = _h5()
+    The file is built in memory and written whole (:func:`prioctl.io.atomic.atomic_h5`): a
+    full disk is one :class:`~prioctl.io.atomic.DiskFullError` and leaves ``path`` as it
+    was.
+    """
+    from prioctl.io.atomic import atomic_h5
+
     final = Path(path)
-    with (
-        atomic_path(final, copy_from=final if append else None) as tmp,
-        h5py.File(tmp, "r+" if append else "w", libver=integrity.WRITE_LIBVER) as f,
-    ):
+    with atomic_h5(final, append=append, libver=integrity.WRITE_LIBVER) as f:
         if append:
             _check_kept(f, final)
         else:
@@ -280,9 +301,11 @@ def write_demos(
 
 
 def _check_kept(f: Any, final: Path) -> None:
-    """Refuse to append to a file whose checksums fail (its data would be kept)."""
+    """Refuse to append to a file whose checksums fail (its data would be kept).  ``f`` is
+    the file in memory, unchanged yet: its image is the file's bytes (a copy, held while
+    the check runs), which the checker reads string lengths from."""
     try:
-        checker = integrity.Checker(f)
+        checker = integrity.Checker(f, data=f.id.get_file_image())
         problems = checker.problems()
     except integrity._BadFileError as exc:
         problems = [exc.problem]
