@@ -56,6 +56,20 @@ def _bits(v: Any) -> Any:
     return v
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _no_threads_left_behind() -> Iterator[None]:
+    """End distributed's offload thread after this module (it lives as long as the
+    process): the test worker goes on without threads, so the readers' crash test forks
+    (a thread makes it spawn a new Python process for each load, 0.3 s more)."""
+    yield
+    from concurrent.futures import ThreadPoolExecutor
+
+    import distributed.utils as du
+
+    du._offload_executor.shutdown(wait=True)
+    du._offload_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="Dask-Offload")
+
+
 @pytest.fixture(scope="module")
 def laws(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A single-model law that keeps the ball bouncing (long episodes) and a prioritized
