@@ -40,11 +40,17 @@ strings, stored with their global-heap references, are added up first
 
 **Crash test.**  The HDF5 library can crash (SIGSEGV) or loop on corrupt metadata, which no
 check in Python can rule out before HDF5 parses the file.  :func:`crash_test` therefore
-runs the whole read once in a forked child (Linux, no other Python threads:
-``prioctl.io.layout._can_isolate``); a crash or a stall of the child is a one-line error
-naming the member being read, and only a file the child read to the end is read in this
-process.  ``load_law(..., isolate=False)`` and ``load_demos(..., isolate=False)`` skip it;
-where forking is unsafe (other threads) it is skipped and the checks above still run.
+runs the whole read once in a child process: forked (Linux, no other Python threads:
+``prioctl.io.layout._can_fork``), or where other threads make a fork unsafe, a new Python
+process (``prioctl.io.layout.Spawn``, about 0.3 s more).  A crash or a stall of the child
+is a one-line error naming the member being read, and only a file the child read to the
+end is read in this process.  The child dies with its parent (``PR_SET_PDEATHSIG``).
+``load_law(..., isolate=False)`` and ``load_demos(..., isolate=False)`` skip it.
+
+**Nothing outside the file.**  :class:`Checker` first checks every object from its metadata
+(:func:`prioctl.io.contained.reach_problems`): external storage, virtual datasets, external
+and user-defined links and filters outside an allow-list are refused before any value is
+read.
 
 Measured (ms, minimum of 20 loads, two runs on a shared 2-core machine at a load average
 of 2.7-3.1; ``docs/formats.md`` has the table): a linear law (50 kB) loads in 48-55 ms with
