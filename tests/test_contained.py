@@ -18,6 +18,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from prioctl.errors import PrioctlError
 from prioctl.io import integrity
 from prioctl.io.contained import ALLOWED_FILTERS, reach_problems
 from prioctl.io.demos import DemosFileError, load_demos
-from prioctl.io.laws import LawFileError, load_law
+from prioctl.io.laws import LawFileError, load_law, read_law_bytes
 from prioctl.io.layout import validate_file
 
 LAW_MEMBER = "/levels/0_single/theta"
@@ -166,7 +167,7 @@ def _one_line(text: str) -> str:
 def test_a_file_reaching_outside_itself_is_refused_by_every_reader(
     which: str, kind: str, attack: Any
 ) -> None:
-    from cli.main import cli
+    from prioctl_cli.main import cli
 
     path = attack(which, kind)
     member = LAW_MEMBER if which == "law" else DEMOS_MEMBER
@@ -297,6 +298,8 @@ def test_chunks_beyond_the_memory_budget_are_refused_from_metadata(
 
 
 def test_a_fifo_given_as_the_file_is_refused_without_opening_it(tmp_path: Path) -> None:
+    from prioctl_cli.main import cli
+
     fifo = _Fifo(tmp_path / "in.h5")
     fifo.make()
     try:
@@ -307,6 +310,10 @@ def test_a_fifo_given_as_the_file_is_refused_without_opening_it(tmp_path: Path) 
         assert len(issues) == 1 and "FIFO" in issues[0].message
         with pytest.raises(PrioctlError, match="FIFO"):
             integrity.add_checksums(fifo.path)
+        with pytest.raises(PrioctlError, match="FIFO"):
+            read_law_bytes(fifo.path)  # what eval reads first
+        res = CliRunner().invoke(cli, ["eval", str(fifo.path), "--episodes", "1"])
+        assert res.exit_code == 1 and "FIFO" in _one_line(res.output)
         time.sleep(0.1)
         assert not fifo.opened
     finally:
@@ -370,3 +377,84 @@ def test_the_forked_reader_dies_with_its_parent_even_on_sigkill(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_objects_past_the_walks_limits_are_refused_not_skipped(
+    sources: dict[str, Path], tmp_path: Path
+) -> None:
+    """A dataset stored outside the file, 66 groups deep and reached through a soft link
+    from where the law's θ was: the check cannot vouch for what is past its depth limit,
+    so it refuses there, and validate reads nothing past it either."""
+    path = tmp_path / "deep.h5"
+    shutil.copyfile(sources["law"], path)
+    fifo = _Fifo(tmp_path / "deep.outside")
+    with h5py.File(path, "r+") as f:
+        value = f[LAW_MEMBER][()]
+        g = f.create_group("/".join(f"g{k}" for k in range(66)))
+        fifo.path.write_bytes(np.ascontiguousarray(value).tobytes())
+        g.create_dataset(
+            "theta", shape=value.shape, dtype=value.dtype,
+            external=[(str(fifo.path), 0, value.nbytes)],
+        )  # fmt: skip
+        del f[LAW_MEMBER]
+        f[LAW_MEMBER] = h5py.SoftLink(g.name + "/theta")
+        del f[integrity.GROUP]  # no manifest can list it (too deep): as a file before checksums
+    fifo.make()
+    try:
+        t0 = time.perf_counter()
+        issues = validate_file(path)
+        assert time.perf_counter() - t0 < 2.0
+        assert any("nested deeper than 64" in i.message for i in issues), issues
+        with pytest.raises(LawFileError, match="nested deeper than 64"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", integrity.UnverifiedFileWarning)
+            load_law(path)
+        time.sleep(0.1)
+        assert not fifo.opened
+    finally:
+        fifo.stop()
+
+
+_THREADED_LOAD = textwrap.dedent(
+    """
+    import sys, threading
+    stop = threading.Event()
+    threading.Thread(target=stop.wait, daemon=True).start()  # forking is unsafe now
+    from prioctl.io import layout
+    from prioctl.io.laws import load_law
+    assert not layout._can_fork()
+    calls = []
+    real = layout._spawn
+    layout._spawn = lambda *a: calls.append(1) or real(*a)
+    if sys.argv[2] == "no-python":
+        sys.executable = "/nonexistent/python"
+    data = open(sys.argv[1], "rb").read() if sys.argv[2] == "bytes" else sys.argv[1]
+    law = load_law(data)
+    print(len(calls), len(law.order), flush=True)
+    """
+)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the spawned check is Linux's")
+@pytest.mark.parametrize("how", ["path", "bytes", "no-python"])
+def test_with_other_threads_the_check_runs_in_a_new_python_process(
+    how: str, sources: dict[str, Path], tmp_path: Path
+) -> None:
+    """A process with threads cannot fork safely: the crash test's child is then a new
+    Python process, which never imports code from the working directory (a ``numpy.py``
+    beside downloaded files), gets a file given as bytes without a pipe the parent could
+    block on, and when no Python can be started the file is read in this process."""
+    cwd = tmp_path / "downloads"
+    cwd.mkdir()
+    marker = tmp_path / "imported"
+    for name in ("numpy.py", "h5py.py", "json.py"):
+        (cwd / name).write_text(f"open({str(marker)!r}, 'a').write('x')\nraise SystemExit(3)\n")
+    script = tmp_path / "load.py"
+    script.write_text(_THREADED_LOAD)
+    res = subprocess.run(
+        [sys.executable, str(script), str(sources["law"]), how],
+        cwd=cwd, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    spawned, levels = (int(x) for x in res.stdout.split())
+    assert spawned == 1 and levels >= 1
+    assert not marker.exists(), "the spawned check imported code from the working directory"

@@ -325,6 +325,11 @@ def _open_in_memory(
 
 
 def _read_whole(path: Path) -> bytes:
+    from prioctl.io.h5open import not_a_regular_file
+
+    problem = not_a_regular_file(path)  # a FIFO would block, a device never end
+    if problem is not None:
+        raise OutputPathError(problem)
     try:
         return path.read_bytes()
     except OSError as exc:

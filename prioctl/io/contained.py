@@ -133,8 +133,9 @@ def reach_problems(
     Returns:
         The problems in walk order (empty for a file that holds its data itself): external
         links, user-defined links, external storage, virtual datasets, filters outside
-        :data:`ALLOWED_FILTERS`, chunks beyond the budget.  A file whose metadata cannot be
-        listed at all is not reported here (the readers' own checks name it).
+        :data:`ALLOWED_FILTERS`, chunks beyond the budget.  Metadata that cannot be read,
+        more than a million links or groups nested deeper than 64 end the walk with a
+        problem there (nothing past it was checked, so nothing of the file may be read).
     """
     from h5py import h5d, h5g, h5l, h5o
 
@@ -159,8 +160,12 @@ def reach_problems(
         except _ERRORS as exc:
             raise _UnreadableError(path, exc) from None
         count += len(links)
-        if count > _MAX_OBJECTS or depth > _MAX_DEPTH:
-            return  # the readers' walk names this (too many members, or too deep)
+        if count > _MAX_OBJECTS:
+            raise _LimitError(path, f"more than {_MAX_OBJECTS} members (the file is corrupted)")
+        if depth > _MAX_DEPTH:
+            raise _LimitError(
+                path, f"groups nested deeper than {_MAX_DEPTH} (the file is corrupted)"
+            )
         for name, link_type, address in links:
             sub = f"{path.rstrip('/')}/{_text(name)}"
             if link_type == h5l.TYPE_SOFT:
@@ -212,9 +217,14 @@ def reach_problems(
     start = str(f.name) if getattr(f, "name", None) else "/"
     try:
         group(root, start, 0)
-    except _UnreadableError as exc:
+    except (_UnreadableError, _LimitError) as exc:  # nothing past it was checked: refused
         out.append(Reach(exc.path, exc.message))
     return out
+
+
+class _LimitError(Exception):
+    def __init__(self, path: str, message: str) -> None:
+        self.path, self.message = path, message
 
 
 class _UnreadableError(Exception):

@@ -952,6 +952,8 @@ def crash_test(
         if result is not None and outcome is not None:
             result.append(outcome)
         return True
+    if not stop.started:
+        return False  # no child could be started (no Python to run): the caller reads
     path = last[1] if last is not None else "/"
     if stop.stalled:
         why = (

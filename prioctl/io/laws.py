@@ -449,8 +449,11 @@ def read_law_bytes(path: str | os.PathLike[str]) -> bytes:
     p = Path(path)
     if not p.exists():
         raise LawFileError(f"{p} does not exist")
-    if p.is_dir():
-        raise LawFileError(f"{p} is a directory, not an HDF5 file")
+    from prioctl.io.h5open import not_a_regular_file
+
+    problem = not_a_regular_file(p)  # a FIFO would block, a device never end
+    if problem is not None:
+        raise LawFileError(problem)
     try:
         return p.read_bytes()
     except OSError as exc:

@@ -1067,17 +1067,14 @@ def _isolated(
         The issues and the job's result (``None`` when it did not finish).
     """
     if not (isolate and _can_isolate(spawn)):
-        sink = _Sink({})
-        try:
-            return sink.issues, job(sink)
-        except Exception as exc:  # as in a child: a damaged file never raises
-            sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
-            return sink.issues, None
+        return _in_process(job)
     skip: dict[str, tuple[str, str]] = {}
     for _ in range(_MAX_RERUNS + 1):
         finished, issues, result, last, stop = _run_child(job, skip, spawn)
         if finished:
             return issues, result
+        if not stop.started:
+            return _in_process(job)
         why = stop.text()
         key, path = last if last is not None else ("open /", "/")
         if key in skip:
@@ -1089,12 +1086,23 @@ def _isolated(
     return [*issues, Issue(path, why)], None
 
 
+def _in_process(job: Callable[[_Sink], object]) -> tuple[list[Issue], object]:
+    """Run a check in this process (no child is possible)."""
+    sink = _Sink({})
+    try:
+        return sink.issues, job(sink)
+    except Exception as exc:  # as in a child: a damaged file never raises
+        sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
+        return sink.issues, None
+
+
 class _Stop(NamedTuple):
     """How a forked check ended when it did not finish."""
 
     stalled: bool
     signal: int | None
     code: int | None
+    started: bool = True  # False: no child could be started, nothing was read
 
     def text(self) -> str:
         if self.stalled:
@@ -1151,15 +1159,22 @@ def _run_child(
     _prctl()  # looked up before the fork: the child does nothing it need not
     read_fd, write_fd = os.pipe()
     proc = None
-    if not _can_fork():
-        if spawn is None:
-            raise RuntimeError("a check in a child needs fork or a Spawn")
-        proc = _spawn(spawn, skip, parent, write_fd)
-        pid = proc.pid
-    else:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork"
-            pid = os.fork()
+    try:
+        if not _can_fork():
+            if spawn is None:
+                raise RuntimeError("a check in a child needs fork or a Spawn")
+            proc = _spawn(spawn, skip, parent, write_fd)
+            if proc is None:  # no Python to start: no child
+                return False, [], None, None, _Stop(False, None, None, started=False)
+            pid = proc.pid
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork"
+                pid = os.fork()
+    except BaseException:
+        os.close(read_fd)
+        os.close(write_fd)
+        raise
     if pid == 0:  # the child: never returns, never runs atexit handlers (HDF5's included)
         code = 0
         try:
@@ -1218,7 +1233,10 @@ def _run_child(
     elif os.WIFSIGNALED(status):
         stop = _Stop(False, os.WTERMSIG(status), None)
     else:
-        stop = _Stop(False, None, os.waitstatus_to_exitcode(status))
+        code = os.waitstatus_to_exitcode(status)
+        # a spawned check that could not start its job (an import failed) read nothing
+        started = not (proc is not None and code == _SPAWN_FAILED and last is None)
+        stop = _Stop(False, None, code, started=started)
     return finished, issues, result, last, stop
 
 
@@ -1240,38 +1258,72 @@ def _wait_status(returncode: int) -> int:
     return (returncode & 0xFF) << 8
 
 
+_SPAWN_CODE = """\
+import ctypes, os, signal
+try:  # first of all: die with the parent (PR_SET_PDEATHSIG), before any import of weight
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+except (OSError, AttributeError):
+    pass
+if os.getppid() != int(os.environ["PRIOCTL_SPAWN_PARENT"]):
+    os._exit(70)
+try:
+    import json, sys
+    sys.path[:0] = json.loads(os.environ["PRIOCTL_SPAWN_PATH"])
+    from prioctl.io.layout import _spawned_main
+except BaseException:
+    os._exit(71)  # _SPAWN_FAILED: nothing was read
+_spawned_main()
+"""
+"""The spawned check's program: ``python -P -c`` (neither the working directory nor the
+script's folder on ``sys.path``: a ``numpy.py`` beside a downloaded file is never
+imported), this process's own ``sys.path`` in front."""
+
+_SPAWN_FAILED = 71
+"""Exit status of a spawned check that could not start its job (an import failed)."""
+
+
 def _spawn(spawn: Spawn, skip: Mapping[str, tuple[str, str]], parent: int, fd: int) -> Any:
-    """Start :func:`_spawned_main` in a new Python process that writes to ``fd``."""
+    """Start :func:`_spawned_main` in a new Python process that writes to ``fd``; None
+    when no process can be started (the caller then reads in this process).  A file given
+    as bytes goes to the child in an anonymous memory file (``memfd``), never through a
+    pipe the parent could block on."""
     import subprocess
 
-    import prioctl
-
-    spec = {
-        "job": spawn.job,
-        "args": dict(spawn.args),
-        "skip": {k: list(v) for k, v in skip.items()},
-        "parent": parent,
-        "fd": fd,
-        "stdin": spawn.data is not None,
-    }
-    root = str(Path(prioctl.__file__).resolve().parent.parent)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(x for x in (root, env.get("PYTHONPATH", "")) if x)
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "from prioctl.io.layout import _spawned_main; _spawned_main()"],
-        stdin=subprocess.PIPE if spawn.data is not None else subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        pass_fds=(fd,),
-        env={**env, "PRIOCTL_SPAWNED_CHECK": json.dumps(spec)},
-        close_fds=True,
-    )
-    if spawn.data is not None and proc.stdin is not None:
-        with contextlib.suppress(BrokenPipeError):  # it died already: the parent sees how
-            proc.stdin.write(spawn.data)
-        with contextlib.suppress(BrokenPipeError):
-            proc.stdin.close()
-    return proc
+    data_fd = None
+    try:
+        if spawn.data is not None:
+            data_fd = os.memfd_create("prioctl-check", os.MFD_CLOEXEC)
+            view = memoryview(spawn.data)
+            while view:
+                view = view[os.write(data_fd, view[: 1 << 24]) :]
+        spec = {
+            "job": spawn.job,
+            "args": dict(spawn.args),
+            "skip": {k: list(v) for k, v in skip.items()},
+            "fd": fd,
+            "data_fd": data_fd,
+        }
+        path = [str(Path(x).resolve()) for x in sys.path if x]
+        env = {
+            **os.environ,
+            "PRIOCTL_SPAWNED_CHECK": json.dumps(spec),
+            "PRIOCTL_SPAWN_PARENT": str(parent),
+            "PRIOCTL_SPAWN_PATH": json.dumps(path),
+        }
+        return subprocess.Popen(
+            [sys.executable, "-P", "-c", _SPAWN_CODE],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            pass_fds=(fd,) if data_fd is None else (fd, data_fd),
+            env=env,
+            close_fds=True,
+        )
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return None
+    finally:
+        if data_fd is not None:
+            os.close(data_fd)
 
 
 def _spawned_main() -> None:
@@ -1280,13 +1332,24 @@ def _spawned_main() -> None:
     code = 0
     try:
         spec = json.loads(os.environ["PRIOCTL_SPAWNED_CHECK"])
-        _die_with_parent(int(spec["parent"]))
         _quiet_child()
-        data = sys.stdin.buffer.read() if spec["stdin"] else None
+        data = None
+        if spec["data_fd"] is not None:
+            fd = int(spec["data_fd"])
+            os.lseek(fd, 0, os.SEEK_SET)
+            chunks = []
+            while chunk := os.read(fd, 1 << 24):
+                chunks.append(chunk)
+            data = b"".join(chunks)
+            os.close(fd)
         skip = {str(k): (str(v[0]), str(v[1])) for k, v in spec["skip"].items()}
         sink = _Sink(skip, int(spec["fd"]))
+        job = _SPAWN_JOBS[spec["job"]](spec["args"], data)
+    except BaseException:
+        os._exit(_SPAWN_FAILED)
+    try:
         try:
-            outcome = _SPAWN_JOBS[spec["job"]](spec["args"], data)(sink)
+            outcome = job(sink)
         except Exception as exc:
             sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
             outcome = None
