@@ -120,3 +120,29 @@ def test_loading_is_lazy(tmp_path: Path) -> None:
     # ... and reading it is refused at once: 224 MB declared, the file holds about 4 MB
     with load_demos(path) as d, pytest.raises(DemosFileError, match=r"/primitives/hit/q: decl"):
         _ = d["hit"].q
+
+
+def test_a_file_hdf5_gets_stuck_on_is_an_error_also_with_other_threads(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``tests/data/demos_stuck_manifest.h5`` is a fuzz mutant (of a 0.06 s recording) on
+    which the HDF5 library loops for ever reading ``/integrity/path``'s attribute in
+    process: the hang of a CI run, whose test worker had a thread left by a Dask test, so
+    that the crash test could not fork and read it in-process.  With another thread alive
+    the check now runs in a new Python process: one error after the stall timeout."""
+    import threading
+
+    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 2.0)
+    path = Path(__file__).parent / "data" / "demos_stuck_manifest.h5"
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not layout_mod._can_fork()
+        t0 = time.perf_counter()
+        with pytest.raises(DemosFileError, match=r"/integrity/\w+: reading it made no progress"):
+            load_demos(path)
+        assert time.perf_counter() - t0 < 10.0
+    finally:
+        stop.set()
+        other.join()
