@@ -1,0 +1,128 @@
+"""F-Race on synthetic scores with known means and noise (no simulation)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prioctl.errors import InvalidParameterError
+from prioctl.racing import race
+from prioctl.stats import ALPHA
+
+
+class _Scores:
+    """Candidates whose hits on episode k are mean_c + u_k + noise_{c,k}: u_k is the
+    episode's common effect (the same throw for everyone), the noise each candidate's own.
+    Every value is drawn up front from one seeded generator, so episode k of a candidate
+    is the same however often and in whatever blocks it is asked for."""
+
+    def __init__(self, means: list[float], sd: float, episodes: int, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        common = rng.normal(0.0, 2.0 * sd, size=episodes)
+        self.names = [f"c{i}" for i in range(len(means))]
+        self.table = {
+            n: m + common + rng.normal(0.0, sd, size=episodes)
+            for n, m in zip(self.names, means, strict=True)
+        }
+        self.asked: dict[str, list[int]] = {n: [] for n in self.names}
+
+    def play(self, name: str, start: int, count: int) -> list[float]:
+        self.asked[name].extend(range(start, start + count))
+        return [float(x) for x in self.table[name][start : start + count]]
+
+
+K, N, SD = 10, 40, 3.0
+GAP = 3.0 * SD * math.sqrt(2.0 / N)  # 3 standard errors of the paired mean difference at N
+
+
+def _run(seed: int, **kwargs: object):
+    means = [10.0] * K
+    best = seed % K  # the best is not always the first candidate
+    means[best] += GAP
+    scores = _Scores(means, SD, N, seed)
+    kw: dict[str, object] = {"block": 5, "budget": K * N, "max_episodes": N, **kwargs}
+    return scores, f"c{best}", race(scores.names, scores.play, **kw)  # type: ignore[arg-type]
+
+
+def test_the_race_finds_a_best_3_standard_errors_ahead_in_95_percent_of_200_runs() -> None:
+    found = 0
+    for seed in range(200):
+        scores, best, r = _run(seed)
+        found += r.best == best
+        assert r.spent <= r.budget
+        assert r.spent == sum(len(v) for v in r.hits.values())
+        for rnd in r.rounds:  # nothing dropped but by a test that rejected
+            if rnd.dropped:
+                assert rnd.p_value < ALPHA
+                assert rnd.best not in rnd.dropped
+        # common random numbers: every candidate played episodes 0, 1, 2, ... in order
+        for name, asked in scores.asked.items():
+            assert asked == list(range(len(asked))), name
+    assert found >= 0.95 * 200, found
+
+
+def test_a_clear_best_is_decided_on_far_fewer_episodes_than_exhaustive() -> None:
+    """Losers are dropped as soon as the tests can tell: with the rest 9 standard errors
+    behind, a race spends well under half of every episode to every candidate."""
+    spent = []
+    for seed in range(40):
+        means = [10.0] * K
+        means[seed % K] += 3 * GAP
+        scores = _Scores(means, SD, N, seed)
+        r = race(scores.names, scores.play, block=5, budget=K * N, max_episodes=N)
+        assert r.best == f"c{seed % K}"
+        spent.append(r.spent)
+    assert float(np.mean(spent)) < 0.5 * K * N, spent
+
+
+def test_the_budget_is_never_exceeded_and_a_last_short_block_uses_it() -> None:
+    for budget in (K * 5, K * 5 + 3, 77, 123, 401):
+        scores = _Scores([10.0] * K, SD, 200, seed=budget)
+        r = race(scores.names, scores.play, block=5, budget=budget)
+        assert r.spent <= budget
+        n = {len(v) for n, v in r.hits.items() if n in r.survivors}
+        assert len(n) == 1  # the survivors played the same episodes
+        leftover = budget - r.spent
+        assert leftover < len(r.survivors)  # no survivor could play one more episode
+
+
+def test_with_every_episode_for_every_candidate_the_race_picks_exhaustives_best() -> None:
+    for seed in range(20):
+        means = list(np.linspace(10.0, 10.0 + 6 * GAP, K))[::-1]  # well apart
+        scores = _Scores(means, SD, N, seed)
+        exhaustive = max(scores.names, key=lambda n: scores.table[n].mean())
+        r = race(scores.names, scores.play, block=5, budget=K * N, max_episodes=N)
+        assert r.best == exhaustive
+        if len(r.survivors) > 1:  # undecided: the survivors played every episode
+            assert all(len(r.hits[n]) == N for n in r.survivors)
+
+
+def test_equal_candidates_are_mostly_left_undecided() -> None:
+    """With no difference, a drop is a false rejection: Holm's and Friedman's levels keep
+    it rare."""
+    dropped_any = 0
+    for seed in range(60):
+        scores = _Scores([10.0] * 5, SD, 60, seed)
+        r = race(scores.names, scores.play, block=10, budget=5 * 60, max_episodes=60)
+        dropped_any += len(r.survivors) < 5
+    assert dropped_any <= 0.25 * 60
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"block": 5, "budget": 49}, "at least one block of every candidate"),
+        ({"block": 0, "budget": 100}, "block"),
+        ({"block": 5, "budget": True}, "budget"),
+        ({"block": 5, "budget": 100, "max_episodes": 0}, "max_episodes"),
+    ],
+)
+def test_bad_parameters_are_one_line(kwargs: dict[str, object], match: str) -> None:
+    scores = _Scores([10.0] * K, SD, 10, 0)
+    with pytest.raises(InvalidParameterError, match=match) as info:
+        race(scores.names, scores.play, **kwargs)  # type: ignore[arg-type]
+    assert "\n" not in str(info.value)
+    with pytest.raises(InvalidParameterError, match="distinct"):
+        race(["a", "a"], scores.play, block=1, budget=10)
