@@ -16,7 +16,7 @@ from .scheduler import dask_executor, scheduler_options
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option(
     "--strategy",
-    type=click.Choice(["exhaustive", "greedy", "screened"]),
+    type=click.Choice(["exhaustive", "greedy", "screened", "race", "greedy-race"]),
     default="exhaustive",
     show_default=True,
     help="exhaustive: all n! orders (refused above 8 primitives without --force). greedy: "
@@ -25,7 +25,11 @@ from .scheduler import dask_executor, scheduler_options
     "a swap scores more; at most n(n+1)/2 - (n-1) + n(n-1) evaluations. screened: fit every order "
     "(fits only), rank by held-out task-space error, evaluate the --top best (ours, not "
     "the paper's); above 6 primitives the ranking runs over the orders greedy visits "
-    "with the held-out error as its score.",
+    "with the held-out error as its score. race: every order plays the same blocks of "
+    "--block episodes; after each block the Friedman test and paired tests against the "
+    "best (Holm-corrected) drop the orders significantly worse, until one is left, each "
+    "survivor played --episodes, or --budget is spent (F-Race). greedy-race: greedy with "
+    "each choice raced, at most --episodes per candidate.",
 )
 @click.option(
     "--primitives",
@@ -61,7 +65,21 @@ from .scheduler import dask_executor, scheduler_options
     default=None,
     help="screened: evaluate this many of the best-ranked orders [default: 3].",
 )
-@click.option("--force", is_flag=True, help="Allow exhaustive search above 8 primitives.")
+@click.option(
+    "--budget",
+    type=int,
+    default=None,
+    help="race: most episodes summed over the orders, at least one block of every order "
+    "[default: 15 % of exhaustive's n! x --episodes].",
+)
+@click.option(
+    "--block",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    help="race, greedy-race: episodes every surviving order plays between two tests.",
+)
+@click.option("--force", is_flag=True, help="Allow exhaustive search and race above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
 @click.option(
     "--jobs",
@@ -89,6 +107,8 @@ def search_cmd(
     episode_seed: int | None,
     cap: int | None,
     top: int | None,
+    budget: int | None,
+    block: int,
     force: bool,
     overwrite: bool,
     jobs: int,
@@ -136,6 +156,8 @@ def search_cmd(
             jobs=jobs,
             top=top,
             force=force,
+            budget=budget,
+            block=block,
             executor=executor,
             progress=False if quiet else None,
         )

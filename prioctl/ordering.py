@@ -18,6 +18,18 @@ strategies, with one :class:`~prioctl.laws.settings.FitSettings` for every law:
   (:mod:`prioctl.laws.diagnostics`); episodes go to the ``top`` best only.  Above
   :data:`SCREEN_LIMIT` primitives the ranking runs over greedy's neighbourhood instead,
   with the held-out error as greedy's score.
+- ``race``: every order is fitted and the n! orders raced (F-Race, Birattari et al. 2002;
+  :mod:`prioctl.racing`): all play the same blocks of episodes, and after each block the
+  Friedman test and paired post-hoc tests (Holm-corrected) drop the orders significantly
+  worse than the best, until one is left, every survivor has played ``episodes``, or the
+  episode ``budget`` is spent.  The survivors are the set the budget could not separate.
+- ``greedy-race``: greedy, with each position's candidates (and each hill-climbing swap)
+  raced instead of given ``episodes`` each: a race of at most ``episodes`` per candidate.
+  An order's episodes are played once and reused by every later race it is in.
+
+Ties everywhere mean that the paired test on the common episodes
+(:func:`prioctl.stats.paired`, Holm-corrected over the comparisons with the best) cannot
+separate an order from the best (:meth:`SearchResult.tied_with_best`).
 
 Algorithm 1 is bottom-up: a level depends only on its primitive and the ordered primitives
 below it.  Fitted levels are cached by that sequence (and λ, α and the held-out fold), so
@@ -50,7 +62,13 @@ if TYPE_CHECKING:
     from prioctl.laws.settings import FitSettings
     from prioctl.stats import HitsSummary
 
-STRATEGIES: tuple[str, ...] = ("exhaustive", "greedy", "screened")
+STRATEGIES: tuple[str, ...] = ("exhaustive", "greedy", "screened", "race", "greedy-race")
+RACED: tuple[str, ...] = ("race", "greedy-race")
+"""The strategies that race orders (:mod:`prioctl.racing`)."""
+DEFAULT_BLOCK = 5
+"""Episodes per block of a race (every survivor plays them between two tests)."""
+DEFAULT_BUDGET_SHARE = 0.15
+"""``race``'s default budget: this share of exhaustive's episodes (n! × ``episodes``)."""
 EXHAUSTIVE_LIMIT = 8
 """``exhaustive`` refuses more primitives than this unless forced (9! = 362 880 orders)."""
 SCREEN_LIMIT = 6
@@ -172,12 +190,20 @@ class SearchResult:
     wall_time: float
     settings: dict[str, Any]
     top: int | None = None
+    races: list[dict[str, Any]] = field(default_factory=list)
+    survivors: list[Order] | None = None
+    budget: int | None = None
+    _ties: dict[Order, Any] | None = field(default=None, repr=False, compare=False)
 
     @property
     def evaluated(self) -> list[OrderScore]:
-        """The evaluated orders, most hits first."""
+        """The evaluated orders, most hits first (a race's survivors before the orders it
+        dropped, which played fewer episodes)."""
         ev = [o for o in self.orders if o.evaluated]
-        return sorted(ev, key=lambda o: (-o.mean, _nan_last(o.held_out)))
+        alive = set(self.survivors or ())
+        return sorted(
+            ev, key=lambda o: (bool(alive) and o.order not in alive, -o.mean, _nan_last(o.held_out))
+        )
 
     @property
     def best(self) -> OrderScore:
@@ -187,11 +213,32 @@ class SearchResult:
     def episodes_spent(self) -> int:
         return sum(len(o.hits or []) for o in self.orders)
 
+    def comparison(self, o: OrderScore) -> Any:
+        """``o`` against the best by the paired test on the episodes both played
+        (:class:`prioctl.stats.Paired`, Holm-corrected over every evaluated order's
+        comparison with the best); None for the best itself."""
+        from prioctl.stats import correct, paired
+
+        if self._ties is None:
+            best = self.best
+            family = []
+            for other in self.evaluated[1:]:
+                n = min(len(best.hits or []), len(other.hits or []))
+                names = (order_text(other.order), order_text(best.order))
+                family.append(
+                    (other.order, paired((other.hits or [])[:n], (best.hits or [])[:n], names))
+                )
+            fixed = correct([c for _, c in family])
+            self._ties = {order: c for (order, _), c in zip(family, fixed, strict=True)}
+        return self._ties.get(o.order)
+
     def tied_with_best(self, o: OrderScore) -> bool:
-        """Whether ``o``'s 95 % interval overlaps the best order's."""
-        lo, hi = self.best.ci95
-        a, b = o.ci95
-        return not (b < lo or a > hi)
+        """Whether the paired test on the common episodes cannot separate ``o`` from the
+        best (Holm-corrected p ≥ :data:`prioctl.stats.ALPHA`; see :meth:`comparison`)."""
+        from prioctl.stats import ALPHA
+
+        c = self.comparison(o)
+        return c is not None and not c.p_holm < ALPHA
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of ``prioctl search --json``."""
@@ -211,6 +258,16 @@ class SearchResult:
             "cv_level_fits": self.cv_level_fits,
             "level_fits_uncached": self.level_fits_uncached,
             "episodes_spent": self.episodes_spent,
+            "budget": self.budget,
+            "survivors": None
+            if self.survivors is None
+            else [order_text(o) for o in self.survivors],
+            "races": self.races,
+            "ties": [
+                {"order": order_text(o.order), **c.to_dict()}
+                for o in self.evaluated[1:]
+                if (c := self.comparison(o)) is not None
+            ],
             "wall_time": self.wall_time,
             "settings": {k: _jsonable(v) for k, v in self.settings.items()},
             "environment": environment(),
@@ -223,12 +280,26 @@ class SearchResult:
             f"{len(self.orders)} fitted orders evaluated, {self.episodes} episodes each "
             f"(seed {self.seed}, cap {self.cap})"
         ]
+        if self.strategy in RACED:
+            out[0] = (
+                f"{self.strategy} search at level {self.level}: {len(self.evaluated)} of "
+                f"{len(self.orders)} fitted orders played, at most {self.episodes} episodes "
+                f"each, blocks of the same episodes (seed {self.seed}, cap {self.cap})"
+            )
+        alive = set(self.survivors or ())
         for o in self.evaluated:
             lo, hi = o.ci95
             tie = "" if o is self.best else (" (tied)" if self.tied_with_best(o) else "")
+            n = f" {len(o.hits or []):3d} eps" if self.strategy in RACED else ""
+            drop = " dropped" if alive and o.order not in alive else ""
             out.append(
                 f"  {order_text(o.order):<40} {o.mean:6.1f} ± {o.std:5.1f} hits "
-                f"[{lo:.1f}, {hi:.1f}]  held-out {o.held_out:.3f}  λ {o.lam:g}{tie}"
+                f"[{lo:.1f}, {hi:.1f}]{n}  held-out {o.held_out:.3f}  λ {o.lam:g}{tie}{drop}"
+            )
+        if self.survivors is not None and len(self.survivors) > 1:
+            out.append(
+                f"the budget could not separate {len(self.survivors)} orders (the survivors); "
+                "tied: the paired test cannot separate them from the best"
             )
         out.append(
             f"best: {order_text(self.best.order)}; level fits {self.level_fits} "
@@ -299,6 +370,34 @@ def greedy_order(primitives: Sequence[str], score: Callable[[Order], float]) -> 
     return current
 
 
+def greedy_race_order(primitives: Sequence[str], pick: Callable[[list[Order]], Order]) -> Order:
+    """Greedy search where each choice is a race: ``pick(candidates)`` returns the winner
+    of a race between the candidate orders (see the module docstring).
+
+    The order is built from the top: at each position, the completed orders with each
+    remaining primitive there are raced; then adjacent-swap hill climbing races the
+    current order against each swap of neighbours, keeping the swap when it wins (at most
+    n sweeps)."""
+    prefix: list[str] = []
+    remaining = list(primitives)
+    while remaining:
+        cands = [(*prefix, p, *(r for r in remaining if r != p)) for p in remaining]
+        won = pick(cands) if len(cands) > 1 else cands[0]
+        prefix.append(won[len(prefix)])
+        remaining.remove(won[len(prefix) - 1])
+    current = tuple(prefix)
+    for _ in range(len(primitives)):
+        changed = False
+        for i in range(len(primitives) - 1):
+            nb = list(current)
+            nb[i], nb[i + 1] = nb[i + 1], nb[i]
+            if pick([current, tuple(nb)]) != current:
+                current, changed = tuple(nb), True
+        if not changed:
+            break
+    return current
+
+
 def screened_orders(
     primitives: Sequence[str], offline: Callable[[Order], float], top: int
 ) -> list[Order]:
@@ -334,6 +433,11 @@ def screened_orders(
 def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -> None:
     if strategy not in STRATEGIES:
         raise UnknownNameError("strategy", strategy, STRATEGIES, where="search")
+    if strategy == "race" and n > EXHAUSTIVE_LIMIT and not force:
+        raise SearchError(
+            f"a race over every order of {n} primitives fits {math.factorial(n):,} orders "
+            f"(more than {EXHAUSTIVE_LIMIT} primitives); use --strategy greedy-race, or --force"
+        )
     if top is not None and (isinstance(top, bool) or not isinstance(top, int) or top < 1):
         raise InvalidParameterError("top", "search", "an integer ≥ 1", top)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -346,6 +450,31 @@ def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -
             f"(more than {EXHAUSTIVE_LIMIT} primitives); use --strategy greedy or screened, "
             "or --force"
         )
+
+
+def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block: int) -> int:
+    """The episode budget of ``race`` (checked for every strategy that races)."""
+    if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+        raise InvalidParameterError("block", "search", "an integer ≥ 1", block)
+    if strategy != "race":
+        if budget is not None:
+            raise InvalidParameterError(
+                "budget", "search", "None (a budget is for --strategy race)", budget
+            )
+        return 0
+    orders = math.factorial(n)
+    if budget is None:
+        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), block * orders)
+    if isinstance(budget, bool) or not isinstance(budget, int):
+        raise InvalidParameterError("budget", "search", "an integer", budget)
+    if strategy == "race" and budget < block * orders:
+        raise InvalidParameterError(
+            "budget",
+            "search",
+            f"at least one block of every order ({block} × {orders} = {block * orders} episodes)",
+            budget,
+        )
+    return budget
 
 
 class _Fitter:
@@ -404,6 +533,8 @@ def search(
     jobs: int = 1,
     top: int | None = None,
     force: bool = False,
+    budget: int | None = None,
+    block: int = DEFAULT_BLOCK,
     executor: Executor | None = None,
     progress: bool | None = None,
     **overrides: Any,
@@ -417,14 +548,20 @@ def search(
             ``single`` must be False); keyword arguments override fields.
         primitives: which primitives to order (default: every recorded one of the preset).
         level: the level of difficulty of the evaluation (default: the preset's).
-        episodes: episodes per evaluated order (the same episodes for every order).
+        episodes: episodes per evaluated order (the same episodes for every order); the
+            most a raced order plays.
         seed: seed of every random choice, the fits' (``FitSettings.seed``) and the
             episodes' (default: the settings' seed, 0).
         episode_seed: the episodes' seed apart (default: ``seed``).
         cap: hits per episode at most (default: the preset's).
         jobs: worker processes of the evaluation (one pool for the whole search).
         top: ``screened``: how many of the best-ranked orders to evaluate (default 3).
-        force: allow ``exhaustive`` above :data:`EXHAUSTIVE_LIMIT` primitives.
+        force: allow ``exhaustive`` and ``race`` above :data:`EXHAUSTIVE_LIMIT` primitives.
+        budget: ``race``: most episodes, summed over orders (default
+            :data:`DEFAULT_BUDGET_SHARE` of exhaustive's n! × ``episodes``; at least one
+            block of every order).  ``greedy-race`` races each step within
+            ``episodes`` per candidate.
+        block: ``race``, ``greedy-race``: episodes per block (between two tests).
         executor: a custom :class:`~prioctl.evaluation.Executor` (``jobs`` is then ignored),
             e.g. a :class:`~prioctl.distributed.DaskExecutor`: each order's law then travels
             once per worker.
@@ -469,6 +606,7 @@ def search(
         )
         _check(strategy, len(prims), top, force, episodes)
         k_top = DEFAULT_TOP if top is None else top
+        race_budget = _race_budget(strategy, len(prims), episodes, budget, block)
         pre = d.preset
         lvl = pre.evaluation.level(level, where=f"the preset {pre.path}")
         fitter = _Fitter(d, cfg, prims)
@@ -495,8 +633,10 @@ def search(
             total = {
                 "exhaustive": math.factorial(len(prims)),
                 "screened": min(k_top, math.factorial(len(prims))),
+                "race": race_budget,
             }.get(strategy)
-            bar = tqdm(total=total, desc=f"search {strategy}", unit="order", file=sys.stderr)
+            unit = "episode" if strategy in RACED else "order"
+            bar = tqdm(total=total, desc=f"search {strategy}", unit=unit, file=sys.stderr)
         own = None
         if executor is None:
             own = SerialExecutor() if jobs == 1 else ProcessExecutor(jobs)
@@ -524,11 +664,61 @@ def search(
                         bar.set_postfix_str(f"{order_text(order)} {o.mean:.1f}")
                 return o
 
+            errors: dict[Order, list[float]] = {}
+
+            def play(order: Order, start: int, count: int) -> list[int]:
+                """Hits of ``order`` on episodes start … start + count − 1, each played
+                once (a later race reuses them)."""
+                o = fitted(order)
+                have = o.hits or []
+                if start + count > len(have):
+                    first = len(have)
+                    res: Evaluation = evaluate(
+                        o.law,
+                        episodes=start + count - first,
+                        first_episode=first,
+                        seed=ep_seed,
+                        cap=cap_v,
+                        level=lvl.name,
+                        executor=ex,
+                        progress=False,
+                    )
+                    o.hits = have + list(res.hits)
+                    e = res.task_error().get("mean", float("nan"))
+                    acc = errors.setdefault(order, [0.0, 0.0])
+                    acc[0] += e * len(res.hits)
+                    acc[1] += len(res.hits)
+                    o.task_error = acc[0] / acc[1]
+                    if bar is not None:
+                        bar.update(len(res.hits))
+                        bar.set_postfix_str(f"{order_text(order)} {o.mean:.1f}")
+                return list((o.hits or [])[start : start + count])
+
+            def raced(cands: list[Order], spend: int) -> Any:
+                from prioctl.racing import race
+
+                names = {order_text(c): c for c in cands}
+                r = race(
+                    list(names),
+                    lambda name, a, n: play(names[name], a, n),
+                    block=block,
+                    budget=spend,
+                    max_episodes=episodes,
+                )
+                races.append(r.to_dict())
+                return r, [names[n] for n in r.survivors], names[r.best]
+
+            races: list[dict[str, Any]] = []
+            survivors: list[Order] | None = None
             if strategy == "exhaustive":
                 for order in exhaustive_orders(prims):
                     evaluated(order)
             elif strategy == "greedy":
                 greedy_order(prims, lambda o: evaluated(o).mean)
+            elif strategy == "race":
+                _, survivors, _ = raced(exhaustive_orders(prims), race_budget)
+            elif strategy == "greedy-race":
+                greedy_race_order(prims, lambda cands: raced(cands, episodes * len(cands))[2])
             else:
                 for order in screened_orders(prims, lambda o: fitted(o).held_out, k_top):
                     evaluated(order)
@@ -552,6 +742,9 @@ def search(
             wall_time=time.perf_counter() - t0,
             settings=cfg.to_dict(),
             top=k_top if strategy == "screened" else None,
+            races=races,
+            survivors=survivors,
+            budget=race_budget if strategy == "race" else None,
         )
     finally:
         if opened:

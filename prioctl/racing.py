@@ -129,7 +129,7 @@ def _test(hits: dict[str, list[float]], alive: list[str], alpha: float) -> tuple
         other = alive[1] if best == alive[0] else alive[0]
         p = _paired_p(m[best], m[other])
         return p, [other] if p < alpha and m[other].mean() < m[best].mean() else []
-    p = friedman({c: m[c] for c in alive}).p_value
+    p = friedman({c: hits[c] for c in alive}).p_value
     if not p < alpha:
         return p, []
     others = [c for c in alive if c != best]

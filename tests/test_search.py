@@ -340,3 +340,61 @@ def test_bouncing5_splits_the_three_primitives() -> None:
     assert comps3 == comps5
     assert all(five.primitive(n).task.dim == 1 for n in five.primitive_names)
     assert five.evaluation.ladder == three.evaluation.ladder
+
+
+def test_race_plays_the_same_episodes_as_exhaustive_and_keeps_to_its_budget(
+    demos: Path,
+) -> None:
+    """Common random numbers: a raced order's hits on its episodes are exhaustive's on the
+    same episodes (the blocks are episodes 0, 1, 2, ... of one seed), the budget is kept,
+    and the pick is a survivor."""
+    kw = {"lam": 1.0, "folds": 2, "episodes": 6, "cap": 4, "level": "harsh", "progress": False}
+    ex = search(demos, "exhaustive", **kw)
+    full = {o.order: o.hits for o in ex.orders}
+    r = search(demos, "race", budget=24, block=2, **kw)
+    assert r.episodes_spent <= 24 and r.budget == 24
+    assert r.survivors and r.best.order in r.survivors
+    played = {o.order: o.hits for o in r.orders if o.evaluated}
+    assert len(played) == 6
+    for order, hits in played.items():
+        assert hits == full[order][: len(hits)], order
+    assert len({len(played[o]) for o in r.survivors}) == 1
+    g = search(demos, "greedy-race", block=2, **kw)
+    for o in g.orders:
+        if o.evaluated:
+            assert o.hits == full[o.order][: len(o.hits or [])]
+    greedy = search(demos, "greedy", **kw)
+    assert g.episodes_spent <= greedy.episodes_spent
+    assert json.loads(json.dumps(r.to_dict()))["races"][0]["spent"] == r.episodes_spent
+
+
+def test_tied_means_the_paired_test_cannot_separate_from_the_best(demos: Path) -> None:
+    from prioctl.stats import ALPHA, correct, paired
+
+    res = search(
+        demos, "exhaustive", lam=1.0, folds=2, episodes=8, cap=6, level="harsh", progress=False
+    )
+    best, others = res.best, res.evaluated[1:]
+    family = correct([paired(o.hits, best.hits) for o in others])
+    for o, c in zip(others, family, strict=True):
+        assert res.tied_with_best(o) == (c.p_holm >= ALPHA)
+        assert res.comparison(o).p_value == c.p_value
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--strategy", "race", "--budget", "5", "--block", "2"], ["budget", "one block", "12"]),
+        (["--strategy", "greedy", "--budget", "50"], ["budget", "race"]),
+        (["--strategy", "fastest"], ["fastest", "race"]),
+    ],
+)
+def test_cli_race_bad_input_one_line(demos: Path, extra: list[str], words: list[str]) -> None:
+    from prioctl_cli.main import cli
+
+    res = CliRunner().invoke(cli, ["search", str(demos), "--episodes", "2", *extra])
+    assert res.exit_code in (1, 2), res.output
+    lines = [x for x in res.output.strip().splitlines() if x.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.output, res.output
+    for w in words:
+        assert w in lines[0], lines[0]
