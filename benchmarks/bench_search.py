@@ -1,23 +1,26 @@
-"""Ordering search at scale (issue 9's benchmark): greedy and screened against exhaustive
-on the five-primitive preset ``bouncing5`` (height, x, y, tilt_x, tilt_y: 120 orders).
+"""Ordering search at scale: greedy, screened, race and greedy-race against exhaustive on
+the five-primitive preset ``bouncing5`` (height, x, y, tilt_x, tilt_y: 120 orders).
 
-For every seed (recording, fits and episodes): exhaustive search is the ground truth
-(every order, the same episodes); then greedy and screened run as separate searches on
-the same demonstrations and the same episodes.  Printed per seed and summarized: whether
-each strategy's pick is exhaustive's best order or statistically tied with it (their 95 %
-intervals overlap; the share of the other orders tied with the best is printed beside it,
-the base rate of a random pick), the pick's rank in exhaustive's ranking, its exhaustive
-score as a fraction of the best's, and its level fits, episodes and wall time as
-fractions of exhaustive's.  Greedy evaluates at most 31 of the 120 orders at n = 5 (its
-budget); building the order costs 11 of them and the first hill-climbing sweep one or
-more, so greedy spends about 10 % of exhaustive's episodes; screened (top 3) spends 3
-orders' worth.
+For every seed (recording, fits and episodes):
 
-Goal: greedy or screened finds the best order (or a statistical tie) in at least 90 % of
-the seeds with at most 10 % of exhaustive's episodes.
+- **the truth**: every order evaluated on ``--truth-episodes`` (≥ 40) episodes of another
+  episode seed than the searches see (so a pick is judged on episodes it was not chosen
+  on), computed once per seed and cached in ``--cache`` (JSON: each order's hits);
+- **the searches**: exhaustive (``--episodes`` per order), greedy, screened (``--top``),
+  race (``--budget``, default 15 % of exhaustive's episodes) and greedy-race, on the same
+  demonstrations and the same episodes.
 
-    python benchmarks/bench_search.py [--seeds 0,1,2] [--episodes 10] [--cap 30]
-        [--level NAME] [--seconds 30] [--jobs 2] [--top 3] [--lam auto]
+Printed per seed and summarized per strategy: its pick's rank among the 120 by the truth's
+mean hits; whether the paired test on the truth's episodes (:func:`prioctl.stats.paired`,
+the sign-flip test, p < 0.05) separates the pick from the truth's best; its episodes as a
+fraction of exhaustive's; what a seed costs (wall time).
+
+Goals: race (or greedy-race) picks an order the paired test cannot separate from the best
+on ≥ 7 of 8 seeds with ≤ 15 % of exhaustive's episodes.
+
+    python benchmarks/bench_search.py [--seeds 0,...,7] [--episodes 10] [--truth-episodes 40]
+        [--cap 30] [--level harsh] [--budget N] [--block 5] [--strategies race,greedy-race]
+        [--cache benchmarks/cache] [--jobs 2] [--json out.json]
 """
 
 from __future__ import annotations
@@ -29,111 +32,147 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from prioctl.ordering import order_text, search
 from prioctl.recorder import record
+from prioctl.stats import ALPHA, paired
+
+STRATEGIES = ("exhaustive", "greedy", "screened", "race", "greedy-race")
+TRUTH_SEED_OFFSET = 1000
+"""The truth's episodes: seed + this (episodes no search sees)."""
+
+
+def _truth(demos: Path, seed: int, a: argparse.Namespace, common: dict[str, Any]) -> dict[str, Any]:
+    """Every order's hits on the truth's episodes, from the cache or evaluated now."""
+    key = (
+        f"truth_seed{seed}_{a.level}_cap{a.cap}_eps{a.truth_episodes}_lam{a.lam}"
+        f"_folds{a.folds}_sec{a.seconds:g}.json"
+    )
+    path = a.cache / key
+    if path.exists():
+        cached: dict[str, Any] = json.loads(path.read_text())
+        return cached
+    t = time.perf_counter()
+    kw = {**common, "episodes": a.truth_episodes, "episode_seed": seed + TRUTH_SEED_OFFSET}
+    ex = search(demos, "exhaustive", **kw)
+    truth = {
+        "hits": {order_text(o.order): o.hits for o in ex.orders},
+        "wall_time": time.perf_counter() - t,
+    }
+    a.cache.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".partial")
+    tmp.write_text(json.dumps(truth))
+    tmp.replace(path)
+    return truth
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--truth-episodes", type=int, default=40)
     ap.add_argument("--cap", type=int, default=30)
     ap.add_argument("--level", default="harsh")
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--top", type=int, default=3)
+    ap.add_argument("--budget", type=int, default=None)
+    ap.add_argument("--block", type=int, default=5)
     ap.add_argument("--lam", default="auto")
     ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--preset", default="bouncing5")
+    ap.add_argument("--strategies", default=",".join(STRATEGIES))
+    ap.add_argument("--cache", type=Path, default=Path(__file__).parent / "cache")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     a = ap.parse_args()
     lam: float | str = a.lam if a.lam == "auto" else float(a.lam)
     seeds = [int(s) for s in a.seeds.split(",")]
+    strategies = [s for s in a.strategies.split(",") if s]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
+            t_seed = time.perf_counter()
             demos = Path(tmp) / f"demos{seed}.h5"
-            t = time.perf_counter()
-            record(demos, preset="bouncing5", seconds=a.seconds, seed=seed, progress=False)
-            print(f"seed {seed}: recorded in {time.perf_counter() - t:.0f} s", file=sys.stderr)
-            common = {
+            record(demos, preset=a.preset, seconds=a.seconds, seed=seed, progress=False)
+            common: dict[str, Any] = {
                 "lam": lam,
                 "folds": a.folds,
-                "seed": seed,  # seeds the fits and the episodes
-                "episodes": a.episodes,
+                "seed": seed,  # seeds the fits and the searches' episodes
                 "cap": a.cap,
                 "level": a.level,
                 "jobs": a.jobs,
                 "progress": sys.stderr.isatty(),
             }
-            ex = search(demos, "exhaustive", **common)  # type: ignore[arg-type]
-            score = {o.order: o for o in ex.orders}
-            best = ex.best
-            ranking = [o.order for o in ex.evaluated]
-            others = [o for o in ex.evaluated if o is not best]
-            tied_share = sum(ex.tied_with_best(o) for o in others) / max(len(others), 1)
-            lo, hi = best.ci95
+            truth = _truth(demos, seed, a, common)
+            hits = truth["hits"]
+            means = {o: sum(h) / len(h) for o, h in hits.items()}
+            ranking = sorted(means, key=lambda o: -means[o])
+            best = ranking[0]
             print(
-                f"seed {seed}: exhaustive best {order_text(best.order)} {best.mean:.1f} "
-                f"[{lo:.1f}, {hi:.1f}]; {ex.level_fits} level fits "
-                f"(uncached {ex.level_fits_uncached}), {ex.episodes_spent} episodes, "
-                f"{ex.wall_time:.0f} s",
+                f"seed {seed}: truth's best {best} {means[best]:.2f} hits over "
+                f"{a.truth_episodes} episodes ({truth['wall_time']:.0f} s when computed)",
                 file=sys.stderr,
             )
-            row = {"seed": seed, "exhaustive": ex.to_dict(), "strategies": {}}
-            for strategy in ("greedy", "screened"):
-                kw = {"top": a.top} if strategy == "screened" else {}
-                r = search(demos, strategy, **common, **kw)  # type: ignore[arg-type]
-                pick = r.best.order
-                truth = score[pick]
-                found = pick == best.order
-                tie = ex.tied_with_best(truth)
-                row["strategies"][strategy] = {
-                    "pick": order_text(pick),
-                    "found": found,
-                    "tied": tie,
-                    "score_fraction": truth.mean / best.mean if best.mean else float("nan"),
-                    "level_fits_fraction": (r.level_fits + r.cv_level_fits)
-                    / (ex.level_fits + ex.cv_level_fits),
-                    "episodes_fraction": r.episodes_spent / ex.episodes_spent,
-                    "wall_fraction": r.wall_time / ex.wall_time,
-                    "orders_evaluated": len(r.evaluated),
-                    "rank": ranking.index(pick) + 1,
-                    "tied_share": tied_share,
+            row: dict[str, Any] = {"seed": seed, "best": best, "strategies": {}}
+            exhaustive_episodes = len(hits) * a.episodes
+            for strategy in strategies:
+                kw: dict[str, Any] = {**common, "episodes": a.episodes}
+                if strategy == "screened":
+                    kw["top"] = a.top
+                if strategy in ("race", "greedy-race"):
+                    kw["block"] = a.block
+                if strategy == "race" and a.budget is not None:
+                    kw["budget"] = a.budget
+                t = time.perf_counter()
+                r = search(demos, strategy, **kw)
+                wall = time.perf_counter() - t
+                pick = order_text(r.best.order)
+                c = paired(hits[pick], hits[best], (pick, best))
+                s = {
+                    "pick": pick,
+                    "rank": 1 + sum(means[o] > means[pick] for o in means),  # ties share
+                    "score_fraction": means[pick] / means[best] if means[best] else None,
+                    "separated": means[pick] < means[best] and c.p_value < ALPHA,
+                    "p_value": c.p_value,
+                    "diff": c.diff,
+                    "episodes_fraction": r.episodes_spent / exhaustive_episodes,
+                    "episodes": r.episodes_spent,
+                    "wall": wall,
+                    "survivors": None if r.survivors is None else len(r.survivors),
                 }
-                s = row["strategies"][strategy]
+                row["strategies"][strategy] = s
                 print(
-                    f"seed {seed}: {strategy:<8} picks {s['pick']} (exhaustive score "
-                    f"{truth.mean:.1f}, {s['score_fraction']:.2f} of the best; "
-                    f"{'the best' if found else ('tied' if tie else 'not tied')}, rank "
-                    f"{s['rank']} of {len(ranking)}; {tied_share:.0%} of the other orders are "
-                    "tied with the best); "
-                    f"fits {s['level_fits_fraction']:.2f}, episodes "
-                    f"{s['episodes_fraction']:.3f}, wall {s['wall_fraction']:.2f} of exhaustive",
+                    f"seed {seed}: {strategy:<11} picks {pick}: rank {s['rank']} of "
+                    f"{len(ranking)}, {means[pick]:.2f} hits ({c.diff:+.2f} against the best, "
+                    f"p {c.p_value:.3g}: {'separated' if s['separated'] else 'not separated'}); "
+                    f"{s['episodes_fraction']:.3f} of exhaustive's episodes, {wall:.0f} s",
                     file=sys.stderr,
                 )
+            row["wall"] = time.perf_counter() - t_seed
             rows.append(row)
-    print(f"\nbouncing5, {len(seeds)} seeds, {a.episodes} episodes, cap {a.cap}, level {a.level}")
+            print(f"seed {seed}: {row['wall']:.0f} s in all", file=sys.stderr)
     print(
-        "| strategy | best or tied | best | rank (median) | orders tied with the best "
-        "(median) | score / best (median) | fits | episodes | wall |"
+        f"\n{a.preset}, {len(seeds)} seeds, {a.episodes} episodes per order (truth "
+        f"{a.truth_episodes}), cap {a.cap}, level {a.level}"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for strategy in ("greedy", "screened"):
+    print(
+        "| strategy | not separated from the best | the best | rank (median) | "
+        "score / best (median) | episodes (median fraction) | wall (median s) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    med = statistics.median
+    for strategy in strategies:
         ss = [r["strategies"][strategy] for r in rows]
-        ok = sum(s["found"] or s["tied"] for s in ss)
-        med = statistics.median
         print(
-            f"| {strategy} | {ok}/{len(ss)} | {sum(s['found'] for s in ss)}/{len(ss)} | "
-            f"{med(s['rank'] for s in ss):g} | {med(s['tied_share'] for s in ss):.0%} | "
-            f"{med(s['score_fraction'] for s in ss):.2f} | "
-            f"{med(s['level_fits_fraction'] for s in ss):.2f} | "
-            f"{med(s['episodes_fraction'] for s in ss):.3f} | "
-            f"{med(s['wall_fraction'] for s in ss):.2f} |"
+            f"| {strategy} | {sum(not s['separated'] for s in ss)}/{len(ss)} | "
+            f"{sum(s['rank'] == 1 for s in ss)}/{len(ss)} | {med(s['rank'] for s in ss):g} | "
+            f"{med(s['score_fraction'] or 0 for s in ss):.2f} | "
+            f"{med(s['episodes_fraction'] for s in ss):.3f} | {med(s['wall'] for s in ss):.0f} |"
         )
     print(
-        "(fractions of exhaustive's, medians over seeds; goal: best or tied in ≥ 90 % of "
-        "seeds with ≤ 0.10 of the episodes)"
+        "(goal: race or greedy-race not separated from the best on ≥ 7 of 8 seeds with "
+        "≤ 0.15 of exhaustive's episodes)"
     )
     if a.json is not None:
         a.json.write_text(json.dumps(rows, indent=1, ensure_ascii=False))
