@@ -7,7 +7,8 @@ For every seed (recording, fits and episodes):
   episode seed than the searches see (so a pick is judged on episodes it was not chosen
   on), computed once per seed and cached in ``--cache`` (JSON: each order's hits);
 - **the searches**: exhaustive (``--episodes`` per order), greedy, screened (``--top``),
-  race (``--budget``, default 15 % of exhaustive's episodes) and greedy-race, on the same
+  race (``--budget``, default 15 % of exhaustive's episodes: the goal) and greedy-race
+  (at most ``--episodes`` per candidate of each step), on the same
   demonstrations and the same episodes.
 
 Printed per seed and summarized per strategy: its pick's rank among the 120 by the truth's
@@ -18,7 +19,7 @@ fraction of exhaustive's; what a seed costs (wall time).
 Goals: race (or greedy-race) picks an order the paired test cannot separate from the best
 on ≥ 7 of 8 seeds with ≤ 15 % of exhaustive's episodes.
 
-    python benchmarks/bench_search.py [--seeds 0,...,7] [--episodes 10] [--truth-episodes 40]
+    python benchmarks/bench_search.py [--seeds 0,...,7] [--episodes 40] [--truth-episodes 40]
         [--cap 30] [--level harsh] [--budget N] [--block 5] [--strategies race,greedy-race]
         [--cache benchmarks/cache] [--jobs 2] [--json out.json]
 """
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -46,7 +48,7 @@ TRUTH_SEED_OFFSET = 1000
 def _truth(demos: Path, seed: int, a: argparse.Namespace, common: dict[str, Any]) -> dict[str, Any]:
     """Every order's hits on the truth's episodes, from the cache or evaluated now."""
     key = (
-        f"truth_seed{seed}_{a.level}_cap{a.cap}_eps{a.truth_episodes}_lam{a.lam}"
+        f"truth_{a.preset}_seed{seed}_{a.level}_cap{a.cap}_eps{a.truth_episodes}_lam{a.lam}"
         f"_folds{a.folds}_sec{a.seconds:g}.json"
     )
     path = a.cache / key
@@ -70,7 +72,7 @@ def _truth(demos: Path, seed: int, a: argparse.Namespace, common: dict[str, Any]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7")
-    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--truth-episodes", type=int, default=40)
     ap.add_argument("--cap", type=int, default=30)
     ap.add_argument("--level", default="harsh")
@@ -122,8 +124,8 @@ def main() -> None:
                     kw["top"] = a.top
                 if strategy in ("race", "greedy-race"):
                     kw["block"] = a.block
-                if strategy == "race" and a.budget is not None:
-                    kw["budget"] = a.budget
+                if strategy == "race":  # the goal's share of exhaustive's episodes
+                    kw["budget"] = a.budget or math.ceil(0.15 * exhaustive_episodes)
                 t = time.perf_counter()
                 r = search(demos, strategy, **kw)
                 wall = time.perf_counter() - t

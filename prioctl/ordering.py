@@ -68,7 +68,8 @@ RACED: tuple[str, ...] = ("race", "greedy-race")
 DEFAULT_BLOCK = 5
 """Episodes per block of a race (every survivor plays them between two tests)."""
 DEFAULT_BUDGET_SHARE = 0.15
-"""``race``'s default budget: this share of exhaustive's episodes (n! × ``episodes``)."""
+"""``race``'s default budget: this share of exhaustive's episodes (n! × ``episodes``), but
+at least the first test's episodes and one block more of every order."""
 EXHAUSTIVE_LIMIT = 8
 """``exhaustive`` refuses more primitives than this unless forced (9! = 362 880 orders)."""
 SCREEN_LIMIT = 6
@@ -167,10 +168,11 @@ class SearchResult:
     """What a search found and what it spent.
 
     Attributes:
-        strategy: ``exhaustive``, ``greedy`` or ``screened``.
+        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race`` or ``greedy-race``.
         orders: every order fitted, in the order they were first scored (evaluated ones
             have hits).
-        best: the evaluated order with the most mean hits (ties: the lower held-out error).
+        best: a race's pick (``pick``), else the evaluated order with the most mean hits
+            (ties: the lower held-out error).
         level_fits: levels fitted on all samples (the laws), after the cache.
         cv_level_fits: levels fitted on held-out folds (λ/α selection, diagnostics).
         level_fits_uncached: what the final fits would have cost without the cache.
@@ -193,6 +195,7 @@ class SearchResult:
     races: list[dict[str, Any]] = field(default_factory=list)
     survivors: list[Order] | None = None
     budget: int | None = None
+    pick: Order | None = None
     _ties: dict[Order, Any] | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -202,7 +205,13 @@ class SearchResult:
         ev = [o for o in self.orders if o.evaluated]
         alive = set(self.survivors or ())
         return sorted(
-            ev, key=lambda o: (bool(alive) and o.order not in alive, -o.mean, _nan_last(o.held_out))
+            ev,
+            key=lambda o: (
+                o.order != self.pick,  # a race's pick first (it played the most episodes)
+                bool(alive) and o.order not in alive,
+                -o.mean,
+                _nan_last(o.held_out),
+            ),
         )
 
     @property
@@ -234,11 +243,20 @@ class SearchResult:
 
     def tied_with_best(self, o: OrderScore) -> bool:
         """Whether the paired test on the common episodes cannot separate ``o`` from the
-        best (Holm-corrected p ≥ :data:`prioctl.stats.ALPHA`; see :meth:`comparison`)."""
+        best (Holm-corrected p ≥ :data:`prioctl.stats.ALPHA`; see :meth:`comparison`),
+        though the episodes were enough for it to separate anything (else it is
+        :meth:`too_few_to_tell`, not tied)."""
         from prioctl.stats import ALPHA
 
         c = self.comparison(o)
-        return c is not None and not c.p_holm < ALPHA
+        return c is not None and not c.p_holm < ALPHA and not self.too_few_to_tell(o)
+
+    def too_few_to_tell(self, o: OrderScore) -> bool:
+        """Whether the common episodes of ``o`` and the best are too few for the paired
+        test to separate anything within its family (the sign-flip test's smallest p,
+        Holm-corrected over every comparison, stays above the level)."""
+        c = self.comparison(o)
+        return c is not None and c.detectable is not None and math.isinf(c.detectable)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of ``prioctl search --json``."""
@@ -259,6 +277,7 @@ class SearchResult:
             "level_fits_uncached": self.level_fits_uncached,
             "episodes_spent": self.episodes_spent,
             "budget": self.budget,
+            "pick": None if self.pick is None else order_text(self.pick),
             "survivors": None
             if self.survivors is None
             else [order_text(o) for o in self.survivors],
@@ -289,23 +308,28 @@ class SearchResult:
         alive = set(self.survivors or ())
         for o in self.evaluated:
             lo, hi = o.ci95
-            tie = "" if o is self.best else (" (tied)" if self.tied_with_best(o) else "")
+            dropped = bool(alive) and o.order not in alive
+            tie = ""
+            if o is not self.best and not dropped:
+                if self.too_few_to_tell(o):
+                    tie = " (too few episodes to tell)"
+                elif self.tied_with_best(o):
+                    tie = " (tied)"
             n = f" {len(o.hits or []):3d} eps" if self.strategy in RACED else ""
-            drop = " dropped" if alive and o.order not in alive else ""
+            drop = " dropped by the race" if dropped else ""
             out.append(
                 f"  {order_text(o.order):<40} {o.mean:6.1f} ± {o.std:5.1f} hits "
                 f"[{lo:.1f}, {hi:.1f}]{n}  held-out {o.held_out:.3f}  λ {o.lam:g}{tie}{drop}"
             )
-        if self.survivors is not None and len(self.survivors) > 1:
-            out.append(
-                f"the budget could not separate {len(self.survivors)} orders (the survivors); "
-                "tied: the paired test cannot separate them from the best"
+        if self.survivors is not None and len(self.survivors) > 1 and self.races:
+            why = {"episodes": "the --episodes each could", "budget": "the budget could"}.get(
+                str(self.races[-1].get("stopped")), "the race could"
             )
-        out.append(
-            f"best: {order_text(self.best.order)}; level fits {self.level_fits} "
-            f"(without the cache {self.level_fits_uncached}), held-out fits "
-            f"{self.cv_level_fits}, episodes {self.episodes_spent}, {self.wall_time:.0f} s"
-        )
+            tests = len(self.races[-1].get("rounds", []))
+            out.append(
+                f"{why} not separate {len(self.survivors)} orders (the survivors, after "
+                f"{tests} tests); tied: the paired test cannot separate them from the best"
+            )
         return out
 
 
@@ -453,25 +477,40 @@ def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -
 
 
 def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block: int) -> int:
-    """The episode budget of ``race`` (checked for every strategy that races)."""
+    """The episode budget of ``race``; the race options checked (before any fit)."""
+    from prioctl.racing import FIRST_TEST
+
     if isinstance(block, bool) or not isinstance(block, int) or block < 1:
         raise InvalidParameterError("block", "search", "an integer ≥ 1", block)
+    if strategy != "race" and budget is not None:
+        raise InvalidParameterError(
+            "budget", "search", "None (a budget is for --strategy race)", budget
+        )
+    if strategy not in RACED:
+        return 0
+    least = max(FIRST_TEST, block)
+    if episodes < least:
+        raise InvalidParameterError(
+            "episodes",
+            "search",
+            f"at least {least} for a race (the first test comes after {FIRST_TEST} "
+            f"episodes of every order, and a block is {block})",
+            episodes,
+        )
     if strategy != "race":
-        if budget is not None:
-            raise InvalidParameterError(
-                "budget", "search", "None (a budget is for --strategy race)", budget
-            )
         return 0
     orders = math.factorial(n)
-    if budget is None:
-        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), block * orders)
+    first = least * orders
+    if budget is None:  # a share of exhaustive's, but at least a test and a block more
+        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), first + block * orders)
     if isinstance(budget, bool) or not isinstance(budget, int):
         raise InvalidParameterError("budget", "search", "an integer", budget)
-    if strategy == "race" and budget < block * orders:
+    if budget < first:
         raise InvalidParameterError(
             "budget",
             "search",
-            f"at least one block of every order ({block} × {orders} = {block * orders} episodes)",
+            f"at least the first test's {least} episodes of every order "
+            f"({least} × {orders} = {first} episodes)",
             budget,
         )
     return budget
@@ -543,7 +582,8 @@ def search(
 
     Args:
         demos: a demonstrations file or an open :class:`~prioctl.io.demos.Demos`.
-        strategy: ``exhaustive``, ``greedy`` or ``screened`` (module docstring).
+        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race`` or ``greedy-race``
+            (module docstring).
         settings: the fit options of every law (:class:`~prioctl.laws.settings.FitSettings`;
             ``single`` must be False); keyword arguments override fields.
         primitives: which primitives to order (default: every recorded one of the preset).
@@ -686,9 +726,10 @@ def search(
                     o.hits = have + list(res.hits)
                     e = res.task_error().get("mean", float("nan"))
                     acc = errors.setdefault(order, [0.0, 0.0])
-                    acc[0] += e * len(res.hits)
-                    acc[1] += len(res.hits)
-                    o.task_error = acc[0] / acc[1]
+                    if math.isfinite(e):  # a block without a finite error adds nothing
+                        acc[0] += e * len(res.hits)
+                        acc[1] += len(res.hits)
+                    o.task_error = acc[0] / acc[1] if acc[1] else float("nan")
                     if bar is not None:
                         bar.update(len(res.hits))
                         bar.set_postfix_str(f"{order_text(order)} {o.mean:.1f}")
@@ -710,15 +751,18 @@ def search(
 
             races: list[dict[str, Any]] = []
             survivors: list[Order] | None = None
+            pick: Order | None = None
             if strategy == "exhaustive":
                 for order in exhaustive_orders(prims):
                     evaluated(order)
             elif strategy == "greedy":
                 greedy_order(prims, lambda o: evaluated(o).mean)
             elif strategy == "race":
-                _, survivors, _ = raced(exhaustive_orders(prims), race_budget)
+                _, survivors, pick = raced(exhaustive_orders(prims), race_budget)
             elif strategy == "greedy-race":
-                greedy_race_order(prims, lambda cands: raced(cands, episodes * len(cands))[2])
+                pick = greedy_race_order(
+                    prims, lambda cands: raced(cands, episodes * len(cands))[2]
+                )
             else:
                 for order in screened_orders(prims, lambda o: fitted(o).held_out, k_top):
                     evaluated(order)
@@ -745,6 +789,7 @@ def search(
             races=races,
             survivors=survivors,
             budget=race_budget if strategy == "race" else None,
+            pick=pick,
         )
     finally:
         if opened:

@@ -7,11 +7,16 @@ numbers, :mod:`prioctl.evaluation`).  After each block, once every survivor has 
 
 - three or more: the Friedman test over the episodes as blocks
   (:func:`prioctl.stats.friedman`); when it rejects at :data:`~prioctl.stats.ALPHA`, each
-  survivor is compared with the best (most mean hits) by the paired Wilcoxon signed-rank
-  test (:func:`scipy.stats.wilcoxon`, zero differences split, ``zsplit``), the p-values
-  Holm-corrected over those comparisons (:func:`prioctl.stats.holm`), and every survivor
-  significantly worse than the best is dropped;
-- two: the paired Wilcoxon test alone, the worse dropped when it rejects.
+  survivor is compared with the best (most mean hits) by the one-sided paired Wilcoxon
+  signed-rank test that the best beats it (:func:`scipy.stats.wilcoxon`, zero differences
+  split, ``zsplit``), the p-values Holm-corrected over those comparisons
+  (:func:`prioctl.stats.holm`), and every survivor significantly worse than the best is
+  dropped;
+- two: that paired test alone, the worse dropped when it rejects.
+
+Tests are repeated after every block, so over a whole race the chance of dropping a
+candidate as good as the best is more than one test's level (measured in
+``tests/test_racing.py``: 10–11 of 60 races of equal candidates dropped one).
 
 The race stops when one survivor is left (decided), when every survivor has played
 ``max_episodes``, or when the next block would exceed the episode ``budget`` (a last,
@@ -37,9 +42,8 @@ from prioctl.stats import ALPHA, friedman, holm
 
 __all__ = ["Race", "RaceRound", "race"]
 
-FIRST_TEST = 10
-"""Episodes every candidate plays before the first test (irace's ``firstTest`` is 5
-instances; an episode is noisier than an instance of a tuning benchmark)."""
+FIRST_TEST = 5
+"""Episodes every candidate plays before the first test (irace's ``firstTest``: 5)."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,8 @@ class Race:
         spent: episodes played, summed over candidates (≤ ``budget``).
         budget: the episodes the race could spend.
         rounds: the tests, in order.
+        stopped: why the race ended: ``decided`` (one survivor), ``episodes`` (the
+            survivors played ``max_episodes``) or ``budget``.
     """
 
     best: str
@@ -90,6 +96,7 @@ class Race:
     spent: int
     budget: int
     rounds: tuple[RaceRound, ...]
+    stopped: str = "decided"
 
     @property
     def decided(self) -> bool:
@@ -101,6 +108,7 @@ class Race:
             "best": self.best,
             "survivors": list(self.survivors),
             "decided": self.decided,
+            "stopped": self.stopped,
             "spent": self.spent,
             "budget": self.budget,
             "hits": {k: list(v) for k, v in self.hits.items()},
@@ -109,14 +117,17 @@ class Race:
 
 
 def _paired_p(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sided p of the paired Wilcoxon signed-rank test (1.0 where a equals b)."""
+    """One-sided p of the paired Wilcoxon signed-rank test that ``a`` beats ``b`` (1.0
+    where a equals b): a candidate is dropped only when the episodes say the best beats
+    it, never when they say it beats the best (a two-sided test can reject in the
+    direction opposite to the means on skewed, capped hits)."""
     from scipy import stats
 
     d = a - b
     if not np.any(d):
         return 1.0
     with np.errstate(all="ignore"):
-        res = stats.wilcoxon(a, b, zero_method="zsplit", alternative="two-sided")
+        res = stats.wilcoxon(a, b, zero_method="zsplit", alternative="greater")
     p = float(res.pvalue)
     return p if math.isfinite(p) else 1.0
 
@@ -191,6 +202,22 @@ def race(
         )
     if not 0.0 < alpha < 1.0:
         raise InvalidParameterError("alpha", "race", "a level in (0, 1)", alpha)
+    if len(names) > 1 and budget < first_test * len(names):
+        raise InvalidParameterError(
+            "budget",
+            "race",
+            f"at least {first_test} episodes of every candidate, the first test's "
+            f"({first_test} × {len(names)} = {first_test * len(names)}): with less no test "
+            "runs and the race is a truncated exhaustive search",
+            budget,
+        )
+    if len(names) > 1 and max_episodes is not None and max_episodes < first_test:
+        raise InvalidParameterError(
+            "max_episodes",
+            "race",
+            f"at least {first_test}, the episodes of every candidate before the first test",
+            max_episodes,
+        )
     cap = max_episodes if max_episodes is not None else budget
     hits: dict[str, list[float]] = {c: [] for c in names}
     alive = list(names)
@@ -216,6 +243,12 @@ def race(
             if on_round is not None:
                 on_round(rnd, spent)
     best = max(alive, key=lambda c: (float(np.mean(hits[c])), -alive.index(c)))
+    if len(alive) == 1:
+        why = "decided"
+    elif played >= cap:
+        why = "episodes"
+    else:
+        why = "budget"
     return Race(
         best=best,
         survivors=tuple(alive),
@@ -223,4 +256,5 @@ def race(
         spent=spent,
         budget=budget,
         rounds=tuple(rounds),
+        stopped=why,
     )

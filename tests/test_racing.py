@@ -47,20 +47,25 @@ def _run(seed: int, **kwargs: object):
 
 
 def test_the_race_finds_a_best_3_standard_errors_ahead_in_95_percent_of_200_runs() -> None:
-    found = 0
+    found = lost = 0
     for seed in range(200):
         scores, best, r = _run(seed)
         found += r.best == best
+        lost += best not in r.survivors
+        assert r.rounds and r.rounds[0].episodes == 5  # the first test after 5 episodes
         assert r.spent <= r.budget
         assert r.spent == sum(len(v) for v in r.hits.values())
         for rnd in r.rounds:  # nothing dropped but by a test that rejected
             if rnd.dropped:
                 assert rnd.p_value < ALPHA
                 assert rnd.best not in rnd.dropped
+                means = {c: np.mean(r.hits[c][: rnd.episodes]) for c in rnd.alive}
+                assert all(means[c] < means[rnd.best] for c in rnd.dropped)
         # common random numbers: every candidate played episodes 0, 1, 2, ... in order
         for name, asked in scores.asked.items():
             assert asked == list(range(len(asked))), name
     assert found >= 0.95 * 200, found
+    assert lost <= 0.03 * 200, lost  # the true best dropped by a test: rare
 
 
 def test_a_clear_best_is_decided_on_far_fewer_episodes_than_exhaustive() -> None:
@@ -101,7 +106,7 @@ def test_with_every_episode_for_every_candidate_the_race_picks_exhaustives_best(
 
 def test_equal_candidates_are_mostly_left_undecided() -> None:
     """With no difference, a drop is a false rejection: Holm's and Friedman's levels keep
-    it rare."""
+    it rare, though repeated tests add up (measured 10-11 of 60)."""
     dropped_any = 0
     for seed in range(60):
         scores = _Scores([10.0] * 5, SD, 60, seed)
@@ -126,3 +131,20 @@ def test_bad_parameters_are_one_line(kwargs: dict[str, object], match: str) -> N
     assert "\n" not in str(info.value)
     with pytest.raises(InvalidParameterError, match="distinct"):
         race(["a", "a"], scores.play, block=1, budget=10)
+
+
+def test_a_candidate_that_wins_most_episodes_is_not_dropped_for_a_lower_mean() -> None:
+    """The post-hoc test is one-sided, in the direction of the best: B beats A on 18 of
+    20 episodes though A's mean is higher (two episodes of 25); a two-sided signed-rank
+    test rejected here and dropped B."""
+    table = {"A": [5.0] * 18 + [25.0] * 2, "B": [6.0] * 18 + [5.0] * 2}
+    r = race(["A", "B"], lambda c, a, n: table[c][a : a + n], block=20, budget=40, first_test=20)
+    assert r.survivors == ("A", "B") and r.rounds[0].dropped == ()
+
+
+def test_a_budget_or_episodes_that_allow_no_test_are_refused() -> None:
+    scores = _Scores([10.0] * K, SD, 10, 0)
+    with pytest.raises(InvalidParameterError, match="first test"):
+        race(scores.names, scores.play, block=2, budget=K * 4)
+    with pytest.raises(InvalidParameterError, match="max_episodes"):
+        race(scores.names, scores.play, block=2, budget=K * 10, max_episodes=4)

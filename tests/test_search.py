@@ -348,18 +348,21 @@ def test_race_plays_the_same_episodes_as_exhaustive_and_keeps_to_its_budget(
     """Common random numbers: a raced order's hits on its episodes are exhaustive's on the
     same episodes (the blocks are episodes 0, 1, 2, ... of one seed), the budget is kept,
     and the pick is a survivor."""
-    kw = {"lam": 1.0, "folds": 2, "episodes": 6, "cap": 4, "level": "harsh", "progress": False}
+    kw = {"lam": 1.0, "folds": 2, "episodes": 10, "cap": 4, "level": "harsh", "progress": False}
     ex = search(demos, "exhaustive", **kw)
     full = {o.order: o.hits for o in ex.orders}
-    r = search(demos, "race", budget=24, block=2, **kw)
-    assert r.episodes_spent <= 24 and r.budget == 24
-    assert r.survivors and r.best.order in r.survivors
+    r = search(demos, "race", budget=44, block=2, **kw)
+    assert r.episodes_spent <= 44 and r.budget == 44
+    assert r.survivors and r.best.order in r.survivors and r.pick == r.best.order
+    assert r.races[0]["rounds"], "the race ran no test"
     played = {o.order: o.hits for o in r.orders if o.evaluated}
     assert len(played) == 6
     for order, hits in played.items():
         assert hits == full[order][: len(hits)], order
     assert len({len(played[o]) for o in r.survivors}) == 1
     g = search(demos, "greedy-race", block=2, **kw)
+    assert g.pick is not None and g.best.order == g.pick  # the order greedy-race chose
+    assert all(race["rounds"] for race in g.races)
     for o in g.orders:
         if o.evaluated:
             assert o.hits == full[o.order][: len(o.hits or [])]
@@ -384,7 +387,11 @@ def test_tied_means_the_paired_test_cannot_separate_from_the_best(demos: Path) -
 @pytest.mark.parametrize(
     ("extra", "words"),
     [
-        (["--strategy", "race", "--budget", "5", "--block", "2"], ["budget", "one block", "12"]),
+        (
+            ["--strategy", "race", "--episodes", "10", "--budget", "20", "--block", "2"],
+            ["budget", "first test", "30"],
+        ),
+        (["--strategy", "greedy-race", "--episodes", "3"], ["episodes", "at least 5"]),
         (["--strategy", "greedy", "--budget", "50"], ["budget", "race"]),
         (["--strategy", "fastest"], ["fastest", "race"]),
     ],
@@ -392,7 +399,7 @@ def test_tied_means_the_paired_test_cannot_separate_from_the_best(demos: Path) -
 def test_cli_race_bad_input_one_line(demos: Path, extra: list[str], words: list[str]) -> None:
     from prioctl_cli.main import cli
 
-    res = CliRunner().invoke(cli, ["search", str(demos), "--episodes", "2", *extra])
+    res = CliRunner().invoke(cli, ["search", str(demos), *extra])
     assert res.exit_code in (1, 2), res.output
     lines = [x for x in res.output.strip().splitlines() if x.strip()]
     assert len(lines) == 1 and "Traceback" not in res.output, res.output

@@ -15,8 +15,9 @@ What the page claims, asserted at the end:
 - every order greedy evaluated got exactly the score exhaustive gave it (common random
   numbers: episode k is the same for every order, and a fitted level depends only on its
   primitive and the ones below it, so both searches fit the same laws);
-- greedy's pick is exhaustive's best order or statistically tied with it (their 95 %
-  intervals overlap), and greedy evaluated at most its stated budget of orders;
+- greedy's pick is exhaustive's best order or one the paired test on the same episodes
+  (Holm-corrected over every order's comparison with the best) does not separate from it,
+  and greedy evaluated at most its stated budget of orders;
 - sharing fitted levels between orders with the same bottom made exhaustive fit fewer
   levels than fitting each order from scratch would.
 """
@@ -63,10 +64,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         lo, hi = o.ci95
         print(f"  {order_text(o.order):<40} {o.mean:5.1f} [{lo:.1f}, {hi:.1f}]")
     best, pick = ex.best, gr.best
-    tied = ex.tied_with_best(score[pick.order])
+    c = ex.comparison(score[pick.order])
+    separated = c is not None and c.p_holm < 0.05
     rank = [o.order for o in ex.evaluated].index(pick.order) + 1
     verdict = (
-        "the best" if pick.order == best.order else ("tied with the best" if tied else "not tied")
+        "the best"
+        if pick.order == best.order
+        else ("separated from the best" if separated else "not separated from the best")
     )
     print(
         f"greedy picks {order_text(pick.order)}: {pick.mean:.1f} hits, rank {rank} of "
@@ -82,7 +86,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     for o in gr.evaluated:
         assert score[o.order].hits == o.hits, order_text(o.order)
-    assert pick.order == best.order or tied
+    assert pick.order == best.order or not separated
     assert len(gr.evaluated) <= greedy_budget(n)
     assert ex.level_fits < ex.level_fits_uncached
     return {
