@@ -203,6 +203,11 @@ def test_a_file_reaching_outside_itself_is_refused_by_every_reader(
             _one_line(res.output)
     assert not path.with_name("out.h5").exists()
 
+    if which == "law":  # as bytes too (what a Dask worker receives)
+        with pytest.raises(LawFileError) as info:
+            load_law(path.read_bytes(), source=str(path))
+        assert member in _one_line(str(info.value)) and KEYWORD[kind] in str(info.value)
+
     with pytest.raises(PrioctlError) as info:  # add_checksums never reads it either
         integrity.add_checksums(path)
     assert member in str(info.value)
