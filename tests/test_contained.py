@@ -339,9 +339,19 @@ _BLOCKED_LOADER = textwrap.dedent(
 def _children(pid: int) -> list[int]:
     out = []
     for task in Path(f"/proc/{pid}/task").iterdir():
-        text = (task / "children").read_text().split()
+        try:
+            text = (task / "children").read_text().split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue  # a thread that just ended
         out += [int(x) for x in text]
     return out
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return b""
 
 
 def _alive(pid: int) -> bool:
@@ -364,20 +374,23 @@ def test_the_forked_reader_dies_with_its_parent_even_on_sigkill(
     )
     try:
         assert proc.stdout is not None and proc.stdout.readline() == b"loading\n"
-        children: list[int] = []
+        # the forked reader: a child with the loader's own command line (an import may
+        # start short-lived helpers of its own, ldconfig say: those are not it)
+        me = _cmdline(proc.pid)
+        reader = None
         deadline = time.monotonic() + 20
-        while not children and time.monotonic() < deadline:
-            children = _children(proc.pid)
+        while reader is None and time.monotonic() < deadline:
+            reader = next((c for c in _children(proc.pid) if _cmdline(c) == me), None)
             time.sleep(0.05)
-        assert children, "the loader forked no reader"
-        time.sleep(0.3)  # the reader is blocked opening the FIFO
-        assert all(_alive(c) for c in children)
+        assert reader is not None, "the loader forked no reader"
+        time.sleep(0.3)
+        assert _alive(reader), "the reader should be blocked opening the FIFO"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         deadline = time.monotonic() + 2.0
-        while any(_alive(c) for c in children) and time.monotonic() < deadline:
+        while _alive(reader) and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert not any(_alive(c) for c in children), "the forked reader outlived its parent"
+        assert not _alive(reader), "the forked reader outlived its parent"
     finally:
         if proc.poll() is None:
             proc.kill()
