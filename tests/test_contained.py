@@ -328,8 +328,12 @@ def test_a_fifo_given_as_the_file_is_refused_without_opening_it(tmp_path: Path) 
 _BLOCKED_LOADER = textwrap.dedent(
     """
     import sys
-    from prioctl.io import contained, laws
-    contained.reach_problems = lambda *a, **k: []  # as before the check: the child blocks
+    from prioctl.io import integrity, laws
+
+    def blocked_read(open_file, data):  # the crash test's read, stuck on a test FIFO
+        return lambda: open(sys.argv[2], "rb").read()
+
+    integrity._whole_read = blocked_read
     print("loading", flush=True)
     laws.load_law(sys.argv[1])
     """
@@ -366,11 +370,11 @@ def _alive(pid: int) -> bool:
 def test_the_forked_reader_dies_with_its_parent_even_on_sigkill(
     sources: dict[str, Path], tmp_path: Path
 ) -> None:
-    path, fifo = _attack(sources["law"], LAW_MEMBER, "external-fifo", tmp_path)
-    assert fifo is not None
-    fifo.stop()  # nobody unblocks the reader here
+    fifo = tmp_path / "stuck.fifo"
+    os.mkfifo(fifo)  # nobody ever writes to it: the reader blocks opening it
     proc = subprocess.Popen(
-        [sys.executable, "-c", _BLOCKED_LOADER, str(path)], stdout=subprocess.PIPE
+        [sys.executable, "-c", _BLOCKED_LOADER, str(sources["law"]), str(fifo)],
+        stdout=subprocess.PIPE,
     )
     try:
         assert proc.stdout is not None and proc.stdout.readline() == b"loading\n"
