@@ -480,3 +480,33 @@ def test_with_other_threads_the_check_runs_in_a_new_python_process(
     spawned, levels = (int(x) for x in res.stdout.split())
     assert spawned == 1 and levels >= 1
     assert not marker.exists(), "the spawned check imported code from the working directory"
+
+
+def test_the_same_bytes_are_spawned_once_per_process(
+    sources: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With threads (an evaluation's worker pool), a law loaded for every block of
+    episodes is read in a new Python process once, not at every load (0.3 s each)."""
+    import threading
+
+    from prioctl.io import layout
+
+    calls: list[int] = []
+    real = layout._run_child
+    monkeypatch.setattr(layout, "_run_child", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(integrity, "_SPAWN_CLEARED", set())
+    data = sources["law"].read_bytes()
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not layout._can_fork()
+        for _ in range(3):
+            load_law(data, source="a law")
+        assert len(calls) == 1
+        load_law(sources["law"])  # a path is another key
+        load_law(sources["law"])
+        assert len(calls) == 2
+    finally:
+        stop.set()
+        other.join()

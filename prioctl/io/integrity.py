@@ -855,6 +855,13 @@ def crash_test_file(
         spawn = ("read_whole", {}, data)
     elif path is not None:
         spawn = ("read_whole", {"path": str(path)}, None)
+    from prioctl.io import layout
+
+    key = None
+    if spawn is not None and not layout._can_fork():  # a new Python process: 0.3 s
+        key = _spawn_key(data, path)
+        if key is not None and key in _SPAWN_CLEARED:
+            return True  # these very bytes were read to the end by a child before
     found: list[Any] = []
     ran = crash_test(job, where=where, error=error, advice=advice, result=found, spawn=spawn)
     if found and isinstance(found[0], list) and len(found[0]) == 2:
@@ -862,7 +869,29 @@ def crash_test_file(
         # reading it again here (a read of corrupt HDF5 data that came back in the child
         # may hang in this process: what it does depends on memory the corruption points at)
         raise_as(Problem(str(found[0][0]), str(found[0][1])), error, where, advice)
+    if ran and key is not None:
+        _SPAWN_CLEARED.add(key)
     return ran
+
+
+_SPAWN_CLEARED: set[object] = set()
+"""Files a spawned child read to the end in this process, by :func:`_spawn_key`: the same
+bytes are not read in a new Python process again (an evaluation loads the same law for
+every block of episodes while its worker pool's threads run, 0.3 s a spawn)."""
+
+
+def _spawn_key(data: bytes | None, path: str | os.PathLike[str] | None) -> object:
+    """What identifies a file's bytes: their SHA-256, or for a path its device, inode,
+    size and modification time (None: unknown)."""
+    if data is not None:
+        return ("bytes", hashlib.sha256(data).digest())
+    try:
+        st = os.stat(path) if path is not None else None
+    except OSError:
+        return None
+    if st is None:
+        return None
+    return ("path", st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def _whole_read(open_file: Callable[[], Any], data: bytes | None) -> Callable[[], object]:
