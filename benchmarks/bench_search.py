@@ -45,28 +45,55 @@ TRUTH_SEED_OFFSET = 1000
 """The truth's episodes: seed + this (episodes no search sees)."""
 
 
-def _truth(demos: Path, seed: int, a: argparse.Namespace, common: dict[str, Any]) -> dict[str, Any]:
-    """Every order's hits on the truth's episodes, from the cache or evaluated now."""
+def _cached_exhaustive(
+    demos: Path,
+    seed: int,
+    episode_seed: int,
+    episodes: int,
+    kind: str,
+    a: argparse.Namespace,
+    common: dict[str, Any],
+) -> dict[str, Any]:
+    """Every order's hits on ``episodes`` episodes of ``episode_seed``, from the cache or
+    evaluated now (an exhaustive search) and cached.  The cache is keyed by everything the
+    hits depend on that the command line sets, and holds the versions it was computed
+    with; a cache from other versions is recomputed (MuJoCo's minor versions change hits)."""
+    from prioctl.environment import environment
+
+    env = environment()
+    versions = {k: env.get(k) for k in ("mujoco", "pinocchio", "numpy", "scipy", "prioctl", "blas")}
     key = (
-        f"truth_{a.preset}_seed{seed}_{a.level}_cap{a.cap}_eps{a.truth_episodes}_lam{a.lam}"
+        f"{kind}_{a.preset}_seed{seed}_{a.level}_cap{a.cap}_eps{episodes}_lam{a.lam}"
         f"_folds{a.folds}_sec{a.seconds:g}.json"
     )
     path = a.cache / key
     if path.exists():
         cached: dict[str, Any] = json.loads(path.read_text())
-        return cached
+        if cached.get("versions") == versions:
+            return cached
+        print(f"{path}: computed with {cached.get('versions')}, recomputing", file=sys.stderr)
     t = time.perf_counter()
-    kw = {**common, "episodes": a.truth_episodes, "episode_seed": seed + TRUTH_SEED_OFFSET}
+    kw = {**common, "episodes": episodes, "episode_seed": episode_seed}
     ex = search(demos, "exhaustive", **kw)
-    truth = {
+    result = {
         "hits": {order_text(o.order): o.hits for o in ex.orders},
         "wall_time": time.perf_counter() - t,
+        "episodes": episodes,
+        "episode_seed": episode_seed,
+        "versions": versions,
     }
     a.cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".partial")
-    tmp.write_text(json.dumps(truth))
+    tmp.write_text(json.dumps(result))
     tmp.replace(path)
-    return truth
+    return result
+
+
+def _truth(demos: Path, seed: int, a: argparse.Namespace, common: dict[str, Any]) -> dict[str, Any]:
+    """Every order's hits on the truth's episodes (seed + :data:`TRUTH_SEED_OFFSET`)."""
+    return _cached_exhaustive(
+        demos, seed, seed + TRUTH_SEED_OFFSET, a.truth_episodes, "truth", a, common
+    )
 
 
 def main() -> None:
@@ -87,6 +114,15 @@ def main() -> None:
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
     ap.add_argument("--cache", type=Path, default=Path(__file__).parent / "cache")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    ap.add_argument(
+        "--live",
+        action="store_true",
+        help="play every strategy's episodes (default: replay them from the cached "
+        "exhaustive evaluation on the same episodes, the same hits to the bit)",
+    )
+    ap.add_argument(
+        "--cache-only", action="store_true", help="compute the caches of the seeds and stop"
+    )
     a = ap.parse_args()
     lam: float | str = a.lam if a.lam == "auto" else float(a.lam)
     seeds = [int(s) for s in a.seeds.split(",")]
@@ -107,6 +143,14 @@ def main() -> None:
                 "progress": sys.stderr.isatty(),
             }
             truth = _truth(demos, seed, a, common)
+            searched = _cached_exhaustive(demos, seed, seed, a.episodes, "search", a, common)
+            if a.cache_only:
+                print(
+                    f"seed {seed}: cached (truth {truth['wall_time']:.0f} s, search "
+                    f"{searched['wall_time']:.0f} s when computed)",
+                    file=sys.stderr,
+                )
+                continue
             hits = truth["hits"]
             means = {o: sum(h) / len(h) for o, h in hits.items()}
             ranking = sorted(means, key=lambda o: -means[o])
@@ -126,6 +170,8 @@ def main() -> None:
                     kw["block"] = a.block
                 if strategy == "race":  # the goal's share of exhaustive's episodes
                     kw["budget"] = a.budget or math.ceil(0.15 * exhaustive_episodes)
+                if not a.live:
+                    kw["played"] = searched["hits"]
                 t = time.perf_counter()
                 r = search(demos, strategy, **kw)
                 wall = time.perf_counter() - t

@@ -45,7 +45,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -576,6 +576,7 @@ def search(
     block: int = DEFAULT_BLOCK,
     executor: Executor | None = None,
     progress: bool | None = None,
+    played: Mapping[str, Sequence[int]] | None = None,
     **overrides: Any,
 ) -> SearchResult:
     """Search the priority orders of the primitives for the one that scores the most hits.
@@ -606,6 +607,11 @@ def search(
             e.g. a :class:`~prioctl.distributed.DaskExecutor`: each order's law then travels
             once per worker.
         progress: a progress bar over the orders (default: when stderr is a terminal).
+        played: hits already played by these laws on these episodes (the same demos,
+            settings, level, cap and episode seed), keyed by :func:`order_text`, episode 0
+            first: an episode found here is taken from it instead of being played (episodes
+            are deterministic, so this is what playing it gives; the benchmarks replay a
+            cached exhaustive evaluation so).  Taken episodes count as spent.
     """
     from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
     from prioctl.laws.fit import _check_order, _load
@@ -687,6 +693,11 @@ def search(
 
             def evaluated(order: Order) -> OrderScore:
                 o = fitted(order)
+                known = list((played or {}).get(order_text(order), ()))
+                if o.hits is None and len(known) >= episodes:
+                    o.hits = [int(h) for h in known[:episodes]]
+                    if bar is not None:
+                        bar.update(1)
                 if o.hits is None:
                     res: Evaluation = evaluate(
                         o.law,
@@ -711,6 +722,13 @@ def search(
                 once (a later race reuses them)."""
                 o = fitted(order)
                 have = o.hits or []
+                known = list((played or {}).get(order_text(order), ()))
+                if start + count > len(have) and len(known) >= start + count:
+                    took = start + count - len(have)
+                    o.hits = have + [int(h) for h in known[len(have) : start + count]]
+                    have = o.hits
+                    if bar is not None:
+                        bar.update(took)
                 if start + count > len(have):
                     first = len(have)
                     res: Evaluation = evaluate(

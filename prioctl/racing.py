@@ -7,16 +7,20 @@ numbers, :mod:`prioctl.evaluation`).  After each block, once every survivor has 
 
 - three or more: the Friedman test over the episodes as blocks
   (:func:`prioctl.stats.friedman`); when it rejects at :data:`~prioctl.stats.ALPHA`, each
-  survivor is compared with the best (most mean hits) by the one-sided paired Wilcoxon
-  signed-rank test that the best beats it (:func:`scipy.stats.wilcoxon`, zero differences
-  split, ``zsplit``), the p-values Holm-corrected over those comparisons
-  (:func:`prioctl.stats.holm`), and every survivor significantly worse than the best is
-  dropped;
-- two: that paired test alone, the worse dropped when it rejects.
+  survivor is compared with the best (most mean hits) by Conover's one-sided post-hoc
+  test that the best ranks better (:func:`prioctl.stats.conover_vs_best`, F-Race's own
+  post-hoc test: the rank sums against the pooled residual variance of every survivor's
+  ranks), the p-values Holm-corrected over those comparisons (:func:`prioctl.stats.holm`),
+  and every survivor significantly worse than the best is dropped.  With 120 candidates a
+  pair's own signed-rank test could not drop anything before about 12 episodes (its
+  smallest one-sided p is 2⁻ⁿ against Holm's 0.05/119); the pooled test can after 5;
+- two: the one-sided paired Wilcoxon signed-rank test that the best beats the other
+  (:func:`scipy.stats.wilcoxon`, zero differences split, ``zsplit``), the worse dropped
+  when it rejects.
 
 Tests are repeated after every block, so over a whole race the chance of dropping a
 candidate as good as the best is more than one test's level (measured in
-``tests/test_racing.py``: 10–11 of 60 races of equal candidates dropped one).
+``tests/test_racing.py``: 14 of 60 races of five equal candidates dropped one).
 
 The race stops when one survivor is left (decided), when every survivor has played
 ``max_episodes``, or when the next block would exceed the episode ``budget`` (a last,
@@ -38,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from prioctl.errors import InvalidParameterError
-from prioctl.stats import ALPHA, friedman, holm
+from prioctl.stats import ALPHA, conover_vs_best, friedman, holm
 
 __all__ = ["Race", "RaceRound", "race"]
 
@@ -144,7 +148,8 @@ def _test(hits: dict[str, list[float]], alive: list[str], alpha: float) -> tuple
     if not p < alpha:
         return p, []
     others = [c for c in alive if c != best]
-    adjusted = holm([_paired_p(m[best], m[c]) for c in others])
+    post = conover_vs_best({c: hits[c] for c in alive}, best)
+    adjusted = holm([post[c] for c in others])
     return p, [
         c
         for c, q in zip(others, adjusted, strict=True)

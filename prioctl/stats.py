@@ -544,6 +544,58 @@ def friedman(hits: Mapping[str, Sequence[float]]) -> Friedman:
     return Friedman(float(res.statistic), p, mean_ranks, int(m.shape[1]))
 
 
+def conover_vs_best(hits: Mapping[str, Sequence[float]], best: str) -> dict[str, float]:
+    """One-sided p-values of Conover's post-hoc test after the Friedman test that ``best``
+    ranks better than each other controller (Conover, *Practical Nonparametric Statistics*,
+    3rd ed., 1999, §5.8; the post-hoc test of F-Race, Birattari et al. 2002, and irace).
+
+    With ``R_ij`` the rank of controller ``j`` in block (episode) ``i`` (rank 1 = most hits,
+    ties averaged), ``b`` blocks, ``k`` controllers, ``R_j = Σ_i R_ij``,
+    ``A = Σ_ij R_ij²``, ``C = b k (k+1)² / 4`` and the Friedman statistic
+    ``T₁ = (k−1) Σ_j (R_j − b(k+1)/2)² / (A − C)``, the difference of two rank sums is
+    judged against the pooled residual variance of all the ranks:
+
+        t = (R_j − R_best) / sqrt( 2 b (A − C) (1 − T₁ / (b (k−1))) / ((b−1)(k−1)) ),
+
+    Student's t with (b−1)(k−1) degrees of freedom.  Pooling over all k controllers gives
+    far more degrees of freedom than one pair's signed ranks, so a race can drop clearly
+    worse candidates after a handful of episodes.  The p-values are not corrected for
+    multiplicity (:func:`holm` them).  A controller whose rank sum is not worse than the
+    best's gets 1.0; so do all when the ranks leave no residual variance.
+    """
+    from scipy import stats
+
+    names = list(hits)
+    if best not in hits:
+        raise ValueError(f"best {best!r} is not one of the controllers")
+    m = np.asarray([np.asarray(hits[n], dtype=np.float64) for n in names])
+    k, b = m.shape
+    if k < 2 or b < 2:
+        return {n: 1.0 for n in names if n != best}
+    ranks = stats.rankdata(-m, axis=0)
+    r = ranks.sum(axis=1)
+    a = float(np.sum(ranks**2))
+    c = b * k * (k + 1) ** 2 / 4.0
+    out: dict[str, float] = {}
+    if a - c <= 0.0:
+        return {n: 1.0 for n in names if n != best}
+    t1 = (k - 1) * float(np.sum((r - b * (k + 1) / 2.0) ** 2)) / (a - c)
+    df = (b - 1) * (k - 1)
+    var = 2.0 * b * (a - c) * (1.0 - t1 / (b * (k - 1))) / df
+    ib = names.index(best)
+    for j, n in enumerate(names):
+        if j == ib:
+            continue
+        d = float(r[j] - r[ib])  # > 0: n ranks worse than the best
+        if d <= 0.0:
+            out[n] = 1.0
+        elif var <= 0.0:
+            out[n] = 0.0  # every block ranks them the same way: no residual variance
+        else:
+            out[n] = float(stats.t.sf(d / math.sqrt(var), df))
+    return out
+
+
 def _num(v: float) -> float | None:
     return float(v) if v is not None and math.isfinite(v) else None
 

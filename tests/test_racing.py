@@ -106,7 +106,7 @@ def test_with_every_episode_for_every_candidate_the_race_picks_exhaustives_best(
 
 def test_equal_candidates_are_mostly_left_undecided() -> None:
     """With no difference, a drop is a false rejection: Holm's and Friedman's levels keep
-    it rare, though repeated tests add up (measured 10-11 of 60)."""
+    it rare, though repeated tests add up (measured 14 of 60 with the Conover post-hoc test)."""
     dropped_any = 0
     for seed in range(60):
         scores = _Scores([10.0] * 5, SD, 60, seed)
@@ -148,3 +148,71 @@ def test_a_budget_or_episodes_that_allow_no_test_are_refused() -> None:
         race(scores.names, scores.play, block=2, budget=K * 4)
     with pytest.raises(InvalidParameterError, match="max_episodes"):
         race(scores.names, scores.play, block=2, budget=K * 10, max_episodes=4)
+
+
+def _conover_by_hand(table: dict[str, list[float]], best: str) -> dict[str, float]:
+    """Conover's §5.8 formulas written out with loops (ranks by scipy, T₁ by scipy's own
+    Friedman statistic, which is Conover's tie-corrected T₁)."""
+    from scipy import stats
+
+    names = list(table)
+    k, b = len(names), len(table[names[0]])
+    rank = {n: [0.0] * b for n in names}
+    for i in range(b):
+        col = stats.rankdata([-table[n][i] for n in names])
+        for j, n in enumerate(names):
+            rank[n][i] = float(col[j])
+    big_r = {n: sum(rank[n]) for n in names}
+    a = sum(x * x for n in names for x in rank[n])
+    c = b * k * (k + 1) ** 2 / 4
+    t1 = float(stats.friedmanchisquare(*[table[n] for n in names]).statistic)
+    se = math.sqrt(2 * b * (a - c) * (1 - t1 / (b * (k - 1))) / ((b - 1) * (k - 1)))
+    out = {}
+    for n in names:
+        if n != best:
+            t = (big_r[n] - big_r[best]) / se
+            out[n] = float(stats.t.sf(t, (b - 1) * (k - 1))) if t > 0 else 1.0
+    return out
+
+
+def test_conovers_post_hoc_test_agrees_with_the_formulas_written_out() -> None:
+    from prioctl.stats import conover_vs_best
+
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        k, b = 3 + trial % 5, 5 + trial % 7
+        # integer hits with ties, as capped episode scores have
+        table = {f"c{j}": [float(x) for x in rng.integers(0, 8 + j, size=b)] for j in range(k)}
+        best = max(table, key=lambda n: np.mean(table[n]))
+        got = conover_vs_best(table, best)
+        want = _conover_by_hand(table, best)
+        assert got.keys() == want.keys()
+        for n in want:
+            assert got[n] == pytest.approx(want[n], rel=1e-12, abs=1e-15), (trial, n)
+
+
+def test_conovers_post_hoc_test_holds_its_level_when_nothing_differs() -> None:
+    """Under the null hypothesis a one-sided comparison rejects at about its level."""
+    from prioctl.stats import conover_vs_best
+
+    rng = np.random.default_rng(1)
+    n = 2000
+    rejected = sum(
+        conover_vs_best({f"c{j}": list(rng.normal(size=8)) for j in range(6)}, "c0")["c1"] < 0.05
+        for _ in range(n)
+    )
+    assert 0.035 * n <= rejected <= 0.065 * n, rejected
+
+
+def test_a_race_of_120_candidates_drops_the_clear_losers_at_its_first_test() -> None:
+    """What the pooled post-hoc test is for: with 119 comparisons Holm asks for p below
+    0.05/119, which a pair's own signed-rank test cannot give on 5 episodes (2⁻⁵ at
+    best); the rank sums over all 120 can."""
+    means = list(np.linspace(4.0, 28.0, 120))
+    scores = _Scores(means, SD, 40, seed=3)
+    r = race(scores.names, scores.play, block=5, budget=120 * 6, max_episodes=40)
+    first = r.rounds[0]
+    assert first.episodes == 5
+    assert len(first.dropped) >= 60, len(first.dropped)
+    assert "c119" not in first.dropped  # the true best survives
+    assert r.spent <= 120 * 6
