@@ -16,7 +16,7 @@ from .scheduler import dask_executor, scheduler_options
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option(
     "--strategy",
-    type=click.Choice(["exhaustive", "greedy", "screened", "race", "greedy-race"]),
+    type=click.Choice(["exhaustive", "greedy", "screened", "race", "greedy-race", "soft"]),
     default="exhaustive",
     show_default=True,
     help="exhaustive: all n! orders (refused above 8 primitives without --force). greedy: "
@@ -29,7 +29,10 @@ from .scheduler import dask_executor, scheduler_options
     "--block episodes; after each block the Friedman test and paired tests against the "
     "best (Holm-corrected) drop the orders significantly worse, until one is left, each "
     "survivor played --episodes, or --budget is spent (F-Race). greedy-race: greedy with "
-    "each choice raced, at most --episodes per candidate.",
+    "each choice raced, at most --episodes per candidate. soft: the race, then a law "
+    "blending the --components best orders with convex weights tuned in closed loop "
+    "(optuna, --trials, --sampler) on other episodes, compared with the race's pick on "
+    "fresh episodes at --level and its neighbours (ours, not the paper's).",
 )
 @click.option(
     "--primitives",
@@ -75,9 +78,35 @@ from .scheduler import dask_executor, scheduler_options
 @click.option(
     "--block",
     type=click.IntRange(min=1),
-    default=5,
-    show_default=True,
-    help="race, greedy-race: episodes every surviving order plays between two tests.",
+    default=None,
+    help="race, greedy-race, soft: episodes every surviving order plays between two tests "
+    "[default: 5].",
+)
+@click.option(
+    "--components",
+    type=click.IntRange(min=2),
+    default=None,
+    help="soft: how many of the best orders the soft law blends [default: 3].",
+)
+@click.option(
+    "--trials",
+    type=click.IntRange(min=1),
+    default=None,
+    help="soft: optuna trials of the weights, the best order alone and the uniform blend "
+    "first [default: 30].",
+)
+@click.option(
+    "--sampler",
+    type=click.Choice(["cmaes", "tpe"]),
+    default=None,
+    help="soft: optuna's sampler of the weights, seeded by --seed [default: cmaes].",
+)
+@click.option(
+    "--soft-episodes",
+    "soft_episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="soft: episodes of each trial, the same for every trial [default: --episodes].",
 )
 @click.option("--force", is_flag=True, help="Allow exhaustive search and race above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
@@ -108,7 +137,11 @@ def search_cmd(
     cap: int | None,
     top: int | None,
     budget: int | None,
-    block: int,
+    block: int | None,
+    components: int | None,
+    trials: int | None,
+    sampler: str | None,
+    soft_episodes: int | None,
     force: bool,
     overwrite: bool,
     jobs: int,
@@ -128,7 +161,7 @@ def search_cmd(
     episodes' (--episode-seed sets the episodes' apart).  --scheduler plays the episodes
     on a Dask cluster (each order's law travels once per worker).
     """
-    from prioctl.ordering import check_previous_search, save_search, search
+    from prioctl.ordering import DEFAULT_BLOCK, RACED, check_previous_search, save_search, search
 
     settings = settings_from(opts)
     if top is not None and top < 1:
@@ -138,6 +171,22 @@ def search_cmd(
             f"warning: --top applies to --strategy screened only; ignored for {strategy}", err=True
         )
         top = None
+    if block is not None and strategy not in RACED:
+        click.echo(
+            f"warning: --block applies to --strategy {', '.join(RACED)} only; ignored for "
+            f"{strategy}",
+            err=True,
+        )
+        block = None
+    soft_given = {
+        "--components": components,
+        "--trials": trials,
+        "--sampler": sampler,
+        "--soft-episodes": soft_episodes,
+    }
+    if strategy != "soft" and any(v is not None for v in soft_given.values()):
+        name = next(k for k, v in soft_given.items() if v is not None)
+        raise click.BadParameter(f"{name} is for --strategy soft, not {strategy}", param_hint=name)
     if output is not None:
         from prioctl.io.atomic import check_output_dir
 
@@ -157,7 +206,11 @@ def search_cmd(
             top=top,
             force=force,
             budget=budget,
-            block=block,
+            block=DEFAULT_BLOCK if block is None else block,
+            components=components,
+            trials=trials,
+            sampler=sampler or "cmaes",
+            soft_episodes=soft_episodes,
             executor=executor,
             progress=False if quiet else None,
         )

@@ -26,6 +26,11 @@ strategies, with one :class:`~prioctl.laws.settings.FitSettings` for every law:
 - ``greedy-race``: greedy, with each position's candidates (and each hill-climbing swap)
   raced instead of given ``episodes`` each: a race of at most ``episodes`` per candidate.
   An order's episodes are played once and reused by every later race it is in.
+- ``soft`` (ours, not the paper's): the race above, then a soft-priority law blending the
+  best ``components`` orders (the race's survivors by mean hits, then the orders it
+  dropped) with convex weights tuned in closed loop by optuna (:mod:`prioctl.soft`) on
+  episodes of another seed, and compared with the race's pick by the paired test on fresh
+  episodes at the level and its neighbours on the preset's ladder.
 
 Ties everywhere mean that the paired test on the common episodes
 (:func:`prioctl.stats.paired`, Holm-corrected over the comparisons with the best) cannot
@@ -62,8 +67,15 @@ if TYPE_CHECKING:
     from prioctl.laws.settings import FitSettings
     from prioctl.stats import HitsSummary
 
-STRATEGIES: tuple[str, ...] = ("exhaustive", "greedy", "screened", "race", "greedy-race")
-RACED: tuple[str, ...] = ("race", "greedy-race")
+STRATEGIES: tuple[str, ...] = (
+    "exhaustive",
+    "greedy",
+    "screened",
+    "race",
+    "greedy-race",
+    "soft",
+)
+RACED: tuple[str, ...] = ("race", "greedy-race", "soft")
 """The strategies that race orders (:mod:`prioctl.racing`)."""
 DEFAULT_BLOCK = 5
 """Episodes per block of a race (every survivor plays them between two tests)."""
@@ -196,6 +208,8 @@ class SearchResult:
     survivors: list[Order] | None = None
     budget: int | None = None
     pick: Order | None = None
+    soft: dict[str, Any] | None = None
+    soft_law: Any = field(default=None, repr=False, compare=False)
     _ties: dict[Order, Any] | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -282,6 +296,7 @@ class SearchResult:
             if self.survivors is None
             else [order_text(o) for o in self.survivors],
             "races": self.races,
+            "soft": self.soft,
             "ties": [
                 {"order": order_text(o.order), **c.to_dict()}
                 for o in self.evaluated[1:]
@@ -330,6 +345,8 @@ class SearchResult:
                 f"{why} not separate {len(self.survivors)} orders (the survivors, after "
                 f"{tests} tests); tied: the paired test cannot separate them from the best"
             )
+        if self.soft is not None:
+            out.extend(soft_lines(self.soft))
         return out
 
 
@@ -457,7 +474,7 @@ def screened_orders(
 def _check(strategy: str, n: int, top: int | None, force: bool, episodes: int) -> None:
     if strategy not in STRATEGIES:
         raise UnknownNameError("strategy", strategy, STRATEGIES, where="search")
-    if strategy == "race" and n > EXHAUSTIVE_LIMIT and not force:
+    if strategy in ("race", "soft") and n > EXHAUSTIVE_LIMIT and not force:
         raise SearchError(
             f"a race over every order of {n} primitives fits {math.factorial(n):,} orders "
             f"(more than {EXHAUSTIVE_LIMIT} primitives); use --strategy greedy-race, or --force"
@@ -482,7 +499,7 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
 
     if isinstance(block, bool) or not isinstance(block, int) or block < 1:
         raise InvalidParameterError("block", "search", "an integer ≥ 1", block)
-    if strategy != "race" and budget is not None:
+    if strategy not in ("race", "soft") and budget is not None:
         raise InvalidParameterError(
             "budget", "search", "None (a budget is for --strategy race)", budget
         )
@@ -497,12 +514,12 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
             f"episodes of every order, and a block is {block})",
             episodes,
         )
-    if strategy != "race":
+    if strategy not in ("race", "soft"):
         return 0
     orders = math.factorial(n)
     first = least * orders
-    if budget is None:  # a share of exhaustive's, but at least a test and a block more
-        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), first + block * orders)
+    if budget is None:  # a share of exhaustive's, but at least the first test
+        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), first)
     if isinstance(budget, bool) or not isinstance(budget, int):
         raise InvalidParameterError("budget", "search", "an integer", budget)
     if budget < first:
@@ -514,6 +531,136 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
             budget,
         )
     return budget
+
+
+def _soft_options(
+    strategy: str,
+    n: int,
+    components: int | None,
+    trials: int | None,
+    sampler: str,
+    soft_episodes: int | None,
+) -> int:
+    """How many orders ``soft`` blends; its options checked (before any fit)."""
+    from prioctl.soft import DEFAULT_COMPONENTS, SAMPLERS
+
+    given = {"components": components, "trials": trials, "soft_episodes": soft_episodes}
+    for name, value in given.items():
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
+            raise InvalidParameterError(name, "search", "an integer ≥ 1", value)
+    if strategy != "soft":
+        used = [k for k, v in given.items() if v is not None]
+        if sampler != "cmaes":
+            used.append("sampler")
+        if used:
+            raise InvalidParameterError(
+                used[0],
+                "search",
+                f"unset ({used[0]} is for --strategy soft)",
+                given.get(used[0], sampler),
+            )
+        return 0
+    if sampler not in SAMPLERS:
+        raise UnknownNameError("sampler", sampler, SAMPLERS, where="search")
+    k = DEFAULT_COMPONENTS if components is None else components
+    if k < 2:
+        raise InvalidParameterError("components", "search", "an integer ≥ 2 (orders to blend)", k)
+    return min(k, math.factorial(n))
+
+
+SOFT_TUNING_SEED = 1
+"""The soft tuning's episodes: the search's episode seed + this."""
+SOFT_COMPARE_SEED = 2
+"""The soft comparison's fresh episodes: the search's episode seed + this."""
+
+
+def _soft(
+    scores: dict[Order, OrderScore],
+    survivors: list[Order],
+    pick: Order,
+    k: int,
+    level: str,
+    preset: Any,
+    executor: Any,
+    bar: Any,
+    *,
+    episodes: int,
+    compare_episodes: int,
+    ep_seed: int,
+    cap: int,
+    trials: int | None,
+    sampler: str,
+    seed: int,
+) -> tuple[dict[str, Any], Any]:
+    """Tune a soft law over the race's best ``k`` orders, compare it with the pick."""
+    from prioctl.soft import DEFAULT_TRIALS, compare_soft, neighbours, tune_soft
+
+    alive = set(survivors)
+    ranked = sorted(
+        (o for o in scores.values() if o.evaluated),
+        key=lambda o: (o.order != pick, o.order not in alive, -o.mean),
+    )
+    chosen = ranked[:k]
+    if bar is not None:
+        bar.set_description("soft priorities")
+    tuning = tune_soft(
+        [o.law for o in chosen],
+        level=level,
+        episodes=episodes,
+        episode_seed=ep_seed + SOFT_TUNING_SEED,
+        cap=cap,
+        trials=DEFAULT_TRIALS if trials is None else trials,
+        sampler=sampler,
+        seed=seed,
+        executor=executor,
+        progress=False,
+    )
+    levels = neighbours(list(preset.evaluation.ladder), level)
+    cmp = compare_soft(
+        tuning.law,
+        chosen[0].law,
+        levels=levels,
+        episodes=compare_episodes,
+        episode_seed=ep_seed + SOFT_COMPARE_SEED,
+        cap=cap,
+        executor=executor,
+    )
+    info = {
+        **tuning.to_dict(),
+        "compared_with": order_text(pick),
+        "compare_episodes": compare_episodes,
+        "compare_episode_seed": ep_seed + SOFT_COMPARE_SEED,
+        "comparison": {lvl: c.to_dict() for lvl, c in cmp.items()},
+    }
+    return info, tuning.law
+
+
+def soft_lines(soft: Mapping[str, Any]) -> list[str]:
+    """The soft part of a search's report."""
+    w = ", ".join(f"{o} {x:.3f}" for o, x in zip(soft["orders"], soft["weights"], strict=True))
+    out = [
+        f"soft priorities over the {len(soft['orders'])} best orders ({soft['sampler']}, "
+        f"{soft['trials']} trials of {soft['episodes']} episodes, seed {soft['episode_seed']}): "
+        f"weights {w}; {soft['mean_hits']:.2f} hits on the tuning episodes "
+        f"(trial {soft['best_trial']})",
+        f"soft − {soft['compared_with']} on {soft['compare_episodes']} fresh episodes "
+        f"(seed {soft['compare_episode_seed']}), per level:",
+    ]
+    for lvl, c in soft["comparison"].items():
+        lo, hi = c["ci95"]
+        d = c["difference"]
+        verdict = (
+            "not separated"
+            if not c["p_value"] < 0.05
+            else ("soft better" if d > 0 else "soft worse")
+        )
+        out.append(
+            f"  {lvl:<10} {c['mean_a']:6.2f} against {c['mean_b']:6.2f} hits: "
+            f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}], p {c['p_value']:.3g} ({verdict})"
+        )
+    return out
 
 
 class _Fitter:
@@ -577,6 +724,10 @@ def search(
     executor: Executor | None = None,
     progress: bool | None = None,
     played: Mapping[str, Sequence[int]] | None = None,
+    components: int | None = None,
+    trials: int | None = None,
+    sampler: str = "cmaes",
+    soft_episodes: int | None = None,
     **overrides: Any,
 ) -> SearchResult:
     """Search the priority orders of the primitives for the one that scores the most hits.
@@ -607,6 +758,12 @@ def search(
             e.g. a :class:`~prioctl.distributed.DaskExecutor`: each order's law then travels
             once per worker.
         progress: a progress bar over the orders (default: when stderr is a terminal).
+        components: ``soft``: how many orders to blend (default 3, at most n!).
+        trials: ``soft``: optuna trials (default :data:`prioctl.soft.DEFAULT_TRIALS`).
+        sampler: ``soft``: ``cmaes`` or ``tpe``.
+        soft_episodes: ``soft``: episodes per trial (default ``episodes``); the tuning
+            plays episode seed + 1, the comparison episode seed + 2 (``episodes`` each, at
+            every level of :func:`prioctl.soft.neighbours`).
         played: hits already played by these laws on these episodes (the same demos,
             settings, level, cap and episode seed), keyed by :func:`order_text`, episode 0
             first: an episode found here is taken from it instead of being played (episodes
@@ -653,6 +810,7 @@ def search(
         _check(strategy, len(prims), top, force, episodes)
         k_top = DEFAULT_TOP if top is None else top
         race_budget = _race_budget(strategy, len(prims), episodes, budget, block)
+        n_soft = _soft_options(strategy, len(prims), components, trials, sampler, soft_episodes)
         pre = d.preset
         lvl = pre.evaluation.level(level, where=f"the preset {pre.path}")
         fitter = _Fitter(d, cfg, prims)
@@ -680,6 +838,7 @@ def search(
                 "exhaustive": math.factorial(len(prims)),
                 "screened": min(k_top, math.factorial(len(prims))),
                 "race": race_budget,
+                "soft": race_budget,
             }.get(strategy)
             unit = "episode" if strategy in RACED else "order"
             bar = tqdm(total=total, desc=f"search {strategy}", unit=unit, file=sys.stderr)
@@ -768,6 +927,7 @@ def search(
                 return r, [names[n] for n in r.survivors], names[r.best]
 
             races: list[dict[str, Any]] = []
+            soft: tuple[dict[str, Any], Any] | None = None
             survivors: list[Order] | None = None
             pick: Order | None = None
             if strategy == "exhaustive":
@@ -775,8 +935,27 @@ def search(
                     evaluated(order)
             elif strategy == "greedy":
                 greedy_order(prims, lambda o: evaluated(o).mean)
-            elif strategy == "race":
+            elif strategy in ("race", "soft"):
                 _, survivors, pick = raced(exhaustive_orders(prims), race_budget)
+                if strategy == "soft":
+                    assert survivors is not None and pick is not None
+                    soft = _soft(
+                        scores,
+                        survivors,
+                        pick,
+                        n_soft,
+                        lvl.name,
+                        pre,
+                        ex,
+                        bar,
+                        episodes=soft_episodes or episodes,
+                        compare_episodes=episodes,
+                        ep_seed=ep_seed,
+                        cap=cap_v,
+                        trials=trials,
+                        sampler=sampler,
+                        seed=cfg.seed,
+                    )
             elif strategy == "greedy-race":
                 pick = greedy_race_order(
                     prims, lambda cands: raced(cands, episodes * len(cands))[2]
@@ -806,8 +985,10 @@ def search(
             top=k_top if strategy == "screened" else None,
             races=races,
             survivors=survivors,
-            budget=race_budget if strategy == "race" else None,
+            budget=race_budget if strategy in ("race", "soft") else None,
             pick=pick,
+            soft=None if soft is None else soft[0],
+            soft_law=None if soft is None else soft[1],
         )
     finally:
         if opened:
@@ -839,6 +1020,8 @@ def save_search(
         for o in result.evaluated:
             if o.law is not None:
                 o.law.save(work / "laws" / f"{'-'.join(o.order)}.h5")
+        if result.soft_law is not None:
+            result.soft_law.save(work / "laws" / "soft.h5")
         (work / "search.json").write_text(
             json.dumps(result.to_dict(), indent=1, ensure_ascii=False) + "\n"
         )

@@ -29,7 +29,11 @@ from prioctl.io import integrity
 from prioctl.laws.law import Level, NystroemMap, PrioritizedLaw, register_writer
 
 FORMAT = "law/2"
-READS = ("law/1", "law/2")
+SOFT_FORMAT = "law/3"
+"""A soft-priority law (:class:`~prioctl.laws.law.Blend`): ``law/2`` plus ``/soft`` and each
+level's ``component``.  A reader of ``law/2`` alone refuses it as a newer format rather than
+run its levels unweighted."""
+READS = ("law/1", "law/2", "law/3")
 
 
 class LawFileError(PrioctlError):
@@ -65,8 +69,9 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
 
             raise UnknownNameError(key, meta[key], valid, where="the law's meta")
     final = Path(path)
+    blend = law.blend
     with atomic_h5(final, track_order=True, libver=integrity.WRITE_LIBVER) as f:
-        f.attrs["prioctl_format"] = FORMAT
+        f.attrs["prioctl_format"] = FORMAT if blend is None else SOFT_FORMAT
         f.attrs["prioctl_version"] = prioctl.__version__
         f.attrs["created_utc"] = str(meta.get("created_utc", ""))
         f.attrs["robot_sha256"] = law.robot_sha256
@@ -111,6 +116,8 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
             lg = lv.create_group(f"{k}_{level.name}")
             lg.attrs["name"] = level.name
             lg.attrs["priority"] = np.int64(k)
+            if blend is not None:
+                lg.attrs["component"] = np.int64(blend.component[k])
             lg.attrs.create("inputs", data=list(level.inputs), dtype=str_dt)
             lg.attrs["input_dims"] = np.asarray(level.input_dims, dtype=np.int64)
             lg.attrs["kernel"] = level.kernel if level.is_kernel else "none"
@@ -135,6 +142,8 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
                     ny.create_dataset("projection", data=level.nystroem.projection)
                     ny.create_dataset("weights", data=level.nystroem.weights)
                     ny.create_dataset("landmark_index", data=level.nystroem.landmark_index)
+        if blend is not None:
+            _write_blend(f.create_group("soft"), blend)
         diag = meta.get("diagnostics")
         if diag is not None:
             _write_diagnostics(f.create_group("diagnostics"), diag, int(meta.get("folds", 5)))
@@ -151,6 +160,71 @@ def save_law(law: PrioritizedLaw, path: str | os.PathLike[str]) -> Path:
 
 
 register_writer(save_law)  # law.save(path); the law module never imports this one
+
+
+TUNED_KEYS = {
+    "level": str,
+    "episodes": int,
+    "episode_seed": int,
+    "cap": int,
+    "trials": int,
+    "sampler": str,
+    "seed": int,
+    "objective": str,
+    "best_trial": int,
+}
+"""What a soft law's weights were tuned on (``/soft@tuned_*``), with their types."""
+
+
+def _write_blend(g: Any, blend: Any) -> None:
+    import h5py
+
+    g.attrs.create("orders", data=[",".join(o) for o in blend.orders], dtype=h5py.string_dtype())
+    g.create_dataset("weights", data=np.asarray(blend.weights, dtype=np.float64))
+    for key, kind in TUNED_KEYS.items():
+        if blend.tuned.get(key) is not None:
+            val = blend.tuned[key]
+            g.attrs[f"tuned_{key}"] = np.int64(val) if kind is int else str(val)
+    for key in ("trial_weights", "trial_mean_hits"):
+        if blend.tuned.get(key) is not None:
+            g.create_dataset(key, data=np.asarray(blend.tuned[key], dtype=np.float64))
+
+
+def _read_blend(f: Any, p: Path, n_levels: int, data: Any) -> Any:
+    """The :class:`~prioctl.laws.law.Blend` of a ``law/3`` file, its weights checked."""
+    from prioctl.laws.law import Blend, BlendWeightsError, check_weights
+
+    if "soft" not in f:
+        raise LawFileError(f"{p}: a law/3 file needs the group /soft; the file is damaged")
+    g = f["soft"]
+    try:
+        weights = check_weights(data(g, "weights"), f"{p}:/soft/weights")
+    except BlendWeightsError as exc:
+        raise LawFileError(str(exc)) from None
+    orders = tuple(tuple(str(o).split(",")) for o in g.attrs["orders"])
+    if len(orders) != weights.shape[0]:
+        raise LawFileError(
+            f"{p}:/soft: {len(orders)} orders (@orders) for {weights.shape[0]} weights; "
+            "the file is damaged: retune the law"
+        )
+    component = []
+    for key in f["levels"]:
+        lg = f["levels"][key]
+        c = int(lg.attrs.get("component", -1))
+        if not 0 <= c < len(orders):
+            raise LawFileError(
+                f"{p}:/levels/{key}@component: {c} is not one of the {len(orders)} blended "
+                f"orders (0…{len(orders) - 1}); the file is damaged: retune the law"
+            )
+        component.append((int(lg.attrs["priority"]), c))
+    tuned: dict[str, Any] = {}
+    for key, kind in TUNED_KEYS.items():
+        if f"tuned_{key}" in g.attrs:
+            tuned[key] = kind(_plain(g.attrs[f"tuned_{key}"]))
+    for key in ("trial_weights", "trial_mean_hits"):
+        if key in g:
+            tuned[key] = data(g, key)
+    return Blend(orders, weights, tuple(c for _, c in sorted(component)), tuned)
 
 
 def _write_diagnostics(g: Any, diag: Any, folds: int) -> None:
@@ -205,7 +279,8 @@ def load_law(
     prioctl had them) loads with an :class:`~prioctl.io.integrity.UnverifiedFileWarning`.
 
     Args:
-        path: a ``law/2`` (or ``law/1``) file, or the bytes of one
+        path: a ``law/2`` (or ``law/1``) file, a soft-priority ``law/3`` file, or the
+            bytes of one
             (:func:`read_law_bytes`; what a worker on another machine receives).
         robot_sha256: when given, the law must have been fitted for this robot.
         allow_robot_mismatch: accept a law of another robot anyway.
@@ -373,6 +448,7 @@ def _parse(
             if "command_min" in g.attrs and "command_max" in g.attrs
             else None
         )
+        blend = _read_blend(f, p, len(levels), data) if fmt == SOFT_FORMAT else None
         law = PrioritizedLaw(
             order=order,
             primitives=dict(zip(names, dims, strict=True)),
@@ -384,6 +460,7 @@ def _parse(
             meta=meta,
             kernel_dtype=kernel_dtype,
             command_range=command_range,
+            blend=blend,
         )
     except PrioctlError:
         raise

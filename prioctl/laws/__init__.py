@@ -29,6 +29,9 @@ _LAZY = {
     "SampleWeightError": "prioctl.laws.regression",
     "WeightedKernelRidge": "prioctl.laws.regression",
     "WeightedRidge": "prioctl.laws.regression",
+    "Blend": "prioctl.laws.law",
+    "BlendWeightsError": "prioctl.laws.law",
+    "blend_laws": "prioctl.laws.law",
 }
 
 

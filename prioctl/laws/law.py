@@ -220,6 +220,62 @@ class _KernelPlan:
         return out
 
 
+WEIGHT_SUM_TOL = 1e-9
+"""How far from one the weights of a :class:`Blend` may sum (rounding of a file's values)."""
+
+
+class BlendWeightsError(PrioctlError, ValueError):
+    """Soft-priority weights that are not convex (finite, ≥ 0, summing to one)."""
+
+
+def check_weights(weights: Any, where: str) -> FloatArray:
+    """``weights`` as a float64 vector if they are convex weights (finite, ≥ 0, summing to
+    one within :data:`WEIGHT_SUM_TOL`), else :class:`BlendWeightsError` naming ``where``."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1 or w.shape[0] < 1:
+        raise BlendWeightsError(f"{where}: expected a vector of weights, got shape {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        k = int(np.flatnonzero(~(np.isfinite(w) & (w >= 0)))[0])
+        raise BlendWeightsError(
+            f"{where}: weight {k} is {w[k]!r}; soft-priority weights are finite and ≥ 0"
+        )
+    total = float(w.sum())
+    if abs(total - 1.0) > WEIGHT_SUM_TOL:
+        raise BlendWeightsError(
+            f"{where}: the weights sum to {total!r}, not 1 (within {WEIGHT_SUM_TOL:g}); "
+            "soft-priority weights are convex: divide them by their sum or retune the law"
+        )
+    return w
+
+
+@dataclass(frozen=True)
+class Blend:
+    """Soft priorities: the law's command is a convex blend of K strict orders' laws,
+
+        u = Σ_k w_k u_k = u₀ + Σ_k w_k Σ_n Δu_{k,n},   w_k ≥ 0,  Σ_k w_k = 1,
+
+    with u_k = u₀ + Σ_n Δu_{k,n} the prioritized law of order k (the paper's Sect. III-B)
+    fitted on the same demonstrations, so that all share u₀.  Dehio & Steil (ICRA 2019)
+    blend candidate hierarchies in the same way (a weighted sum of every candidate
+    hierarchy's command); here the candidates are the learned laws of strict orders.
+    Each Δu is linear in its coefficients (θ, or the dual coefficients α), so the blend is
+    one law whose levels are every component's levels with their coefficients times w_k:
+    it runs on the same fast path as a strict law.
+
+    Attributes:
+        orders: the K strict orders blended, highest priority first in each.
+        weights: their convex weights w (K,).
+        component: for each level of the law, which order it belongs to (index into
+            ``orders``).
+        tuned: what the weights were tuned on (level, episodes, seed, sampler, …).
+    """
+
+    orders: tuple[tuple[str, ...], ...]
+    weights: FloatArray
+    component: tuple[int, ...]
+    tuned: dict[str, Any] = field(default_factory=dict)
+
+
 COMMAND_MARGIN = 1000.0
 """Default margin of :meth:`PrioritizedLaw.check_output`: the fitted command range widened
 by this many times its width on each side.  Measured on 2026-12-18 (linear and kernel laws,
@@ -267,6 +323,7 @@ class PrioritizedLaw:
         meta: Mapping[str, Any] | None = None,
         kernel_dtype: Any = None,
         command_range: Any = None,
+        blend: Blend | None = None,
     ) -> None:
         self.order = tuple(order)
         self.primitives = dict(primitives)
@@ -285,6 +342,21 @@ class PrioritizedLaw:
                     "command_range (finite min ≤ max per joint)", (2, self.nv), cr.shape
                 )
             self.command_range = cr
+        self.blend: Blend | None = None
+        if blend is not None:
+            w = check_weights(blend.weights, "the blend of the law")
+            comp = tuple(int(c) for c in blend.component)
+            if len(comp) != len(self.levels) or not all(0 <= c < w.shape[0] for c in comp):
+                raise ShapeMismatchError(
+                    f"the blend's component of each level (one of 0…{w.shape[0] - 1})",
+                    len(self.levels),
+                    comp,
+                )
+            if len(blend.orders) != w.shape[0]:
+                raise ShapeMismatchError(
+                    "the blend's orders (one per weight)", w.shape[0], len(blend.orders)
+                )
+            self.blend = Blend(tuple(tuple(o) for o in blend.orders), w, comp, dict(blend.tuned))
         self.set_command_margin(COMMAND_MARGIN)
         self._names = tuple(self.primitives)
         self._dims = tuple(self.primitives[n] for n in self._names)
@@ -319,7 +391,7 @@ class PrioritizedLaw:
             np.add.at(into, idx, lin / lev.scale[:, None])
             into[-1] += -(lev.mean / lev.scale) @ lin
 
-        for lev in self.levels:
+        for lev in self.weighted_levels():
             idx = self._feature_index(lev)
             if lev.theta is not None:
                 fold(theta, lev, idx, lev.theta)
@@ -353,6 +425,28 @@ class PrioritizedLaw:
         self._v[-1] = 1.0
         self._one = np.ones(1)
         self._shape_m, self._shape_nv = (self._m,), (self.nv,)
+
+    def weighted_levels(self) -> list[Level]:
+        """The levels as they act in the command: for a :class:`Blend`, each level's
+        coefficients (θ, or the dual coefficients α) times its order's weight, the levels
+        of orders with weight 0 left out; else the levels themselves."""
+        if self.blend is None:
+            return list(self.levels)
+        import dataclasses
+
+        out = []
+        for lev, c in zip(self.levels, self.blend.component, strict=True):
+            w = float(self.blend.weights[c])
+            if w == 0.0:
+                continue
+            if w == 1.0:
+                out.append(lev)
+            elif lev.theta is not None:
+                out.append(dataclasses.replace(lev, theta=lev.theta * w))
+            else:
+                assert lev.dual_coef is not None
+                out.append(dataclasses.replace(lev, dual_coef=lev.dual_coef * w))
+        return out
 
     def _feature_index(self, lev: Level) -> NDArray[np.intp]:
         m, nv = self._m, self.nv
@@ -468,9 +562,15 @@ class PrioritizedLaw:
                 raise ShapeMismatchError(f"XDD[{name!r}]", (T, d), a.shape)
             cols[name] = a
         out = {}
-        for lev in self.levels:
+        for k, lev in enumerate(self.levels):
             phi = lev.features([cols[n] for n in lev.inputs], QD, Q)
-            out[lev.name] = lev.offset_batch(phi)
+            key = lev.name
+            if self.blend is not None:  # w_k Δu_{k,n}, keyed by the order and the level
+                c = self.blend.component[k]
+                key = f"{','.join(self.blend.orders[c])}/{lev.name}"
+                out[key] = self.blend.weights[c] * lev.offset_batch(phi)
+            else:
+                out[key] = lev.offset_batch(phi)
         return out
 
     # -- what it may command ------------------------------------------------------------------
@@ -558,7 +658,77 @@ class PrioritizedLaw:
 
     def __repr__(self) -> str:
         kind = "kernel" if any(lv.is_kernel for lv in self.levels) else "linear"
+        if self.blend is not None:
+            w = ", ".join(
+                f"{','.join(o)}: {x:.3g}"
+                for o, x in zip(self.blend.orders, self.blend.weights, strict=True)
+            )
+            return f"PrioritizedLaw(soft {{{w}}}, {kind}, levels={len(self.levels)})"
         return f"PrioritizedLaw(order={','.join(self.order)!r}, {kind}, levels={len(self.levels)})"
+
+
+def blend_laws(
+    laws: Sequence[PrioritizedLaw],
+    weights: Any,
+    *,
+    tuned: Mapping[str, Any] | None = None,
+) -> PrioritizedLaw:
+    """The soft-priority law Σ_k w_k u_k of strict laws fitted on the same demonstrations
+    (:class:`Blend`): every law's levels, each tagged with its law's weight.  Its ``order``
+    is the order of the largest weight (the first of equal ones); its ``meta`` the first
+    law's, with ``soft`` set.
+
+    Raises:
+        BlendWeightsError: weights that are not convex, or not one per law.
+        ValueError: laws that do not share the primitives, the robot and the null-space
+            control u₀ (q₀, K_P, K_D), or a law that is itself a blend.
+    """
+    laws = list(laws)
+    w = check_weights(weights, "blend_laws(weights=...)")
+    if w.shape[0] != len(laws):
+        raise BlendWeightsError(
+            f"blend_laws: {w.shape[0]} weights for {len(laws)} laws; give one weight per law"
+        )
+    first = laws[0]
+    for k, law in enumerate(laws):
+        if law.blend is not None:
+            raise ValueError(f"blend_laws: law {k} is already a blend; blend strict laws")
+        same = (
+            law.primitives == first.primitives
+            and law.robot_sha256 == first.robot_sha256
+            and np.array_equal(law.q0, first.q0)
+            and np.array_equal(law.kp, first.kp)
+            and np.array_equal(law.kd, first.kd)
+        )
+        if not same:
+            raise ValueError(
+                f"blend_laws: law {k} ({','.join(law.order)}) does not share the primitives, "
+                "the robot or the null-space control of law 0: blend laws fitted on the same "
+                "demonstrations"
+            )
+    levels = [lev for law in laws for lev in law.levels]
+    component = [k for k, law in enumerate(laws) for _ in law.levels]
+    ranges = [law.command_range for law in laws]
+    command_range = None
+    if all(r is not None for r in ranges):  # a convex blend stays inside the envelope
+        stacked = np.stack([r for r in ranges if r is not None])
+        command_range = np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)])
+    top = int(np.argmax(w))
+    meta = dict(first.meta)
+    meta["soft"] = True
+    return PrioritizedLaw(
+        order=laws[top].order,
+        primitives=first.primitives,
+        levels=levels,
+        q0=first.q0,
+        kp=first.kp,
+        kd=first.kd,
+        robot_sha256=first.robot_sha256,
+        meta=meta,
+        kernel_dtype=first.kernel_dtype if first._dtype_given else None,
+        command_range=command_range,
+        blend=Blend(tuple(law.order for law in laws), w, tuple(component), dict(tuned or {})),
+    )
 
 
 _WRITERS: list[Callable[[PrioritizedLaw, str | os.PathLike[str]], Path]] = []
