@@ -30,7 +30,7 @@ from .scheduler import dask_executor, scheduler_options
     "best (Holm-corrected) drop the orders significantly worse, until one is left, each "
     "survivor played --episodes, or --budget is spent (F-Race). greedy-race: greedy with "
     "each choice raced, at most --episodes per candidate. soft: the race, then a law "
-    "blending the --components best orders with convex weights tuned in closed loop "
+    "blending the --soft-orders best orders with convex weights tuned in closed loop "
     "(optuna, --trials, --sampler) on other episodes, compared with the race's pick on "
     "fresh episodes at --level and its neighbours (ours, not the paper's).",
 )
@@ -83,7 +83,8 @@ from .scheduler import dask_executor, scheduler_options
     "[default: 5].",
 )
 @click.option(
-    "--components",
+    "--soft-orders",
+    "soft_orders",
     type=click.IntRange(min=2),
     default=None,
     help="soft: how many of the best orders the soft law blends [default: 3].",
@@ -138,7 +139,7 @@ def search_cmd(
     top: int | None,
     budget: int | None,
     block: int | None,
-    components: int | None,
+    soft_orders: int | None,
     trials: int | None,
     sampler: str | None,
     soft_episodes: int | None,
@@ -179,7 +180,7 @@ def search_cmd(
         )
         block = None
     soft_given = {
-        "--components": components,
+        "--soft-orders": soft_orders,
         "--trials": trials,
         "--sampler": sampler,
         "--soft-episodes": soft_episodes,
@@ -207,7 +208,7 @@ def search_cmd(
             force=force,
             budget=budget,
             block=DEFAULT_BLOCK if block is None else block,
-            components=components,
+            soft_orders=soft_orders,
             trials=trials,
             sampler=sampler or "cmaes",
             soft_episodes=soft_episodes,

@@ -27,7 +27,7 @@ strategies, with one :class:`~prioctl.laws.settings.FitSettings` for every law:
   raced instead of given ``episodes`` each: a race of at most ``episodes`` per candidate.
   An order's episodes are played once and reused by every later race it is in.
 - ``soft`` (ours, not the paper's): the race above, then a soft-priority law blending the
-  best ``components`` orders (the race's survivors by mean hits, then the orders it
+  best ``soft_orders`` orders (the race's survivors by mean hits, then the orders it
   dropped) with convex weights tuned in closed loop by optuna (:mod:`prioctl.soft`) on
   episodes of another seed, and compared with the race's pick by the paired test on fresh
   episodes at the level and its neighbours on the preset's ladder.
@@ -536,7 +536,7 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
 def _soft_options(
     strategy: str,
     n: int,
-    components: int | None,
+    soft_orders: int | None,
     trials: int | None,
     sampler: str,
     soft_episodes: int | None,
@@ -544,7 +544,7 @@ def _soft_options(
     """How many orders ``soft`` blends; its options checked (before any fit)."""
     from prioctl.soft import DEFAULT_COMPONENTS, SAMPLERS
 
-    given = {"components": components, "trials": trials, "soft_episodes": soft_episodes}
+    given = {"soft_orders": soft_orders, "trials": trials, "soft_episodes": soft_episodes}
     for name, value in given.items():
         if value is not None and (
             isinstance(value, bool) or not isinstance(value, int) or value < 1
@@ -564,9 +564,9 @@ def _soft_options(
         return 0
     if sampler not in SAMPLERS:
         raise UnknownNameError("sampler", sampler, SAMPLERS, where="search")
-    k = DEFAULT_COMPONENTS if components is None else components
+    k = DEFAULT_COMPONENTS if soft_orders is None else soft_orders
     if k < 2:
-        raise InvalidParameterError("components", "search", "an integer ≥ 2 (orders to blend)", k)
+        raise InvalidParameterError("soft_orders", "search", "an integer ≥ 2 (orders to blend)", k)
     return min(k, math.factorial(n))
 
 
@@ -724,7 +724,7 @@ def search(
     executor: Executor | None = None,
     progress: bool | None = None,
     played: Mapping[str, Sequence[int]] | None = None,
-    components: int | None = None,
+    soft_orders: int | None = None,
     trials: int | None = None,
     sampler: str = "cmaes",
     soft_episodes: int | None = None,
@@ -758,7 +758,7 @@ def search(
             e.g. a :class:`~prioctl.distributed.DaskExecutor`: each order's law then travels
             once per worker.
         progress: a progress bar over the orders (default: when stderr is a terminal).
-        components: ``soft``: how many orders to blend (default 3, at most n!).
+        soft_orders: ``soft``: how many orders to blend (default 3, at most n!).
         trials: ``soft``: optuna trials (default :data:`prioctl.soft.DEFAULT_TRIALS`).
         sampler: ``soft``: ``cmaes`` or ``tpe``.
         soft_episodes: ``soft``: episodes per trial (default ``episodes``); the tuning
@@ -810,7 +810,7 @@ def search(
         _check(strategy, len(prims), top, force, episodes)
         k_top = DEFAULT_TOP if top is None else top
         race_budget = _race_budget(strategy, len(prims), episodes, budget, block)
-        n_soft = _soft_options(strategy, len(prims), components, trials, sampler, soft_episodes)
+        n_soft = _soft_options(strategy, len(prims), soft_orders, trials, sampler, soft_episodes)
         pre = d.preset
         lvl = pre.evaluation.level(level, where=f"the preset {pre.path}")
         fitter = _Fitter(d, cfg, prims)

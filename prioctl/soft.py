@@ -188,11 +188,15 @@ def tune_soft(
         if sampler == "cmaes"
         else optuna.samplers.TPESampler(seed=seed)
     )
-    pruner: Any = (
-        optuna.pruners.WilcoxonPruner(p_threshold=PRUNE_P, n_startup_steps=block)
-        if prune
-        else optuna.pruners.NopPruner()
-    )
+    import warnings
+
+    with warnings.catch_warnings():  # optuna marks WilcoxonPruner "experimental"
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        pruner: Any = (
+            optuna.pruners.WilcoxonPruner(p_threshold=PRUNE_P, n_startup_steps=block)
+            if prune
+            else optuna.pruners.NopPruner()
+        )
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="maximize", sampler=samp, pruner=pruner)
     study.enqueue_trial({n: float(i == 0) for i, n in enumerate(names)})  # the best order
