@@ -603,10 +603,12 @@ def _soft(
         key=lambda o: (o.order != pick, o.order not in alive, -o.mean),
     )
     chosen = ranked[:k]
+    laws = [o.law for o in chosen if o.law is not None]
+    assert len(laws) == len(chosen)  # every fitted order holds its law
     if bar is not None:
         bar.set_description("soft priorities")
     tuning = tune_soft(
-        [o.law for o in chosen],
+        laws,
         level=level,
         episodes=episodes,
         episode_seed=ep_seed + SOFT_TUNING_SEED,
@@ -620,7 +622,7 @@ def _soft(
     levels = neighbours(list(preset.evaluation.ladder), level)
     cmp = compare_soft(
         tuning.law,
-        chosen[0].law,
+        laws[0],
         levels=levels,
         episodes=compare_episodes,
         episode_seed=ep_seed + SOFT_COMPARE_SEED,

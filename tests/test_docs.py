@@ -54,10 +54,19 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     demos = record(tmp / "demos.h5", seconds=1.5, seed=3, progress=False)
     lin = fit_law(demos, "hit,move,orient", lam="auto", folds=2, lam_grid=(1.0, 10.0))
     ker = fit_law(demos, "move,hit,orient", model="kernel", lam=1.0, max_support=100, folds=2)
+    from prioctl.laws.law import blend_laws
+
+    tuned = {
+        "level": "harsh", "episodes": 4, "episode_seed": 1, "cap": 5, "trials": 2,
+        "sampler": "cmaes", "seed": 0, "objective": "mean hits", "best_trial": 1,
+        "trial_weights": [[1.0, 0.0], [0.5, 0.5]], "trial_mean_hits": [3.0, 3.5],
+    }  # fmt: skip
+    soft = blend_laws([lin, ker], [0.5, 0.5], tuned=tuned)
     return {
         "demos/1": demos,
         "law/2": lin.save(tmp / "linear.h5"),
         "law/2 kernel": ker.save(tmp / "kernel.h5"),
+        "law/3": soft.save(tmp / "soft.h5"),
         "law/1": ROOT / "tests" / "data" / "law1_linear.h5",  # written by prioctl 0.1
     }
 
@@ -74,7 +83,7 @@ def test_every_format_has_its_generated_table_on_the_page() -> None:
             assert f"@{name}`" in table or f"/{name}`" in table, (fmt, name)
 
 
-@pytest.mark.parametrize("kind", ["demos/1", "law/2", "law/2 kernel", "law/1"])
+@pytest.mark.parametrize("kind", ["demos/1", "law/2", "law/2 kernel", "law/3", "law/1"])
 def test_generated_tables_agree_with_real_files(files: dict[str, Path], kind: str) -> None:
     from prioctl.io.layout import validate_file
 

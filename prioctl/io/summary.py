@@ -130,6 +130,18 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
         out.append(f"fitted with {environment_line(env)}")
     else:
         out.append("fitted with (not recorded: a file from before prioctl stored it)")
+    if law.blend is not None:
+        b = law.blend
+        w = ", ".join(f"{' ⪰ '.join(o)} {x:.3f}" for o, x in zip(b.orders, b.weights, strict=True))
+        out.append(f"soft        u = Σ_k w_k u_k over {len(b.orders)} orders: {w}")
+        t = b.tuned
+        if t:
+            out.append(
+                f"            tuned at {t.get('level', '?')} ({t.get('sampler', '?')}, "
+                f"{t.get('trials', '?')} trials of {t.get('episodes', '?')} episodes, "
+                f"episode seed {t.get('episode_seed', '?')}, cap {t.get('cap', '?')}; "
+                f"trial {t.get('best_trial', '?')})"
+            )
     for k, lev in enumerate(law.levels):
         if lev.theta is not None:
             what = f"theta {lev.theta.shape}"
@@ -140,7 +152,10 @@ def summarize_law(path: str | os.PathLike[str]) -> list[str]:
             f"{key} {val:.4g}" if isinstance(val, float) else f"{key} {val}"
             for key, val in lev.info.items()
         )
-        out.append(f"level {k}     {lev.name}: inputs {', '.join(lev.inputs)}; {what}; {info}")
+        part = "" if law.blend is None else f"[order {law.blend.component[k]}] "
+        out.append(
+            f"level {k}     {part}{lev.name}: inputs {', '.join(lev.inputs)}; {what}; {info}"
+        )
     diag = m.get("diagnostics")
     if diag is None:
         out.append("diagnostics none stored (a law/1 file, or too few variants for the folds)")
