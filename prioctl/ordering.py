@@ -646,7 +646,7 @@ def soft_lines(soft: Mapping[str, Any]) -> list[str]:
         f"soft priorities over the {len(soft['orders'])} best orders ({soft['sampler']}, "
         f"{soft['trials']} trials of {soft['episodes']} episodes, seed {soft['episode_seed']}): "
         f"weights {w}; {soft['mean_hits']:.2f} hits on the tuning episodes "
-        f"(trial {soft['best_trial']})",
+        f"(trial {soft['best_trial']}; {soft['episodes_spent']} episodes played by the trials)",
         f"soft − {soft['compared_with']} on {soft['compare_episodes']} fresh episodes "
         f"(seed {soft['compare_episode_seed']}), per level:",
     ]
