@@ -7,54 +7,21 @@ from pathlib import Path
 
 import click
 
-from .scheduler import dask_executor, scheduler_options
+from . import options
+from .scheduler import dask_executor
 
 
 @click.command("compare")
 @click.argument("controllers", nargs=-1, type=click.Path(path_type=Path))
-@click.option("--oracle", is_flag=True, help="Add the analytic teacher as a controller.")
-@click.option(
-    "--level",
-    default=None,
-    metavar="NAME",
-    help="Level of difficulty (prioctl eval --list-levels); default: a saved result's, else "
-    "the preset's default.",
-)
-@click.option(
-    "--episodes",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Episodes per controller [default: a saved result's, else 40].",
-)
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Seed of the episodes [default: a saved result's, else 0]: episode k is the same "
-    "for every controller.",
-)
-@click.option(
-    "--cap",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Hits per episode at most [default: a saved result's, else the preset's].",
-)
-@click.option(
-    "--preset",
-    "preset_name",
-    default=None,
-    help="Preset name or TOML (default: each law's embedded preset).",
-)
-@click.option(
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Worker processes (ignored with --scheduler).",
-)
-@scheduler_options
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@options.oracle("Add the analytic teacher as a controller.")
+@options.level("a saved result's, else the preset's")
+@options.episodes(default=None, default_text="a saved result's, else 40")
+@options.seed(options.EPISODE_SEED, default_text="a saved result's, else 0")
+@options.cap("a saved result's, else the preset's")
+@options.preset(from_law=True)
+@options.jobs_and_scheduler()
+@options.as_json
+@options.quiet()
 def compare_cmd(
     controllers: tuple[Path, ...],
     oracle: bool,

@@ -8,57 +8,29 @@ from typing import Any
 
 import click
 
-from .scheduler import dask_executor, scheduler_options
+from . import options
+from .scheduler import dask_executor
 
 
 @click.command("eval")
-@click.argument("law", required=False, type=click.Path(path_type=Path))
-@click.option("--oracle", is_flag=True, help="Evaluate the analytic teacher instead of a law.")
-@click.option(
-    "--preset",
-    "preset_name",
-    default=None,
-    help="Preset name or TOML (default: the law's embedded preset, else bouncing).",
-)
-@click.option("--episodes", type=int, default=20, show_default=True)
-@click.option(
-    "--seed",
-    type=int,
-    default=0,
-    show_default=True,
-    help="Seed of the throws and camera noise: episode k is the same for every law.",
-)
-@click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
-@click.option(
-    "--level",
-    default=None,
-    metavar="NAME",
-    help="Level of difficulty, declared in the preset's [eval.levels] (bouncing: calm, mild, "
-    "rough, harsh, extreme, mismatch; default calm).  --list-levels shows what each adds.",
-)
+@options.law_or_oracle("Evaluate")
+@options.preset(from_law=True)
+@options.episodes(range_checked=False)
+@options.seed(options.EPISODE_SEED, range_checked=False)
+@options.cap(range_checked=False)
+@options.level()
 @click.option(
     "--list-levels", is_flag=True, help="List the preset's levels of difficulty and exit."
 )
-@click.option(
-    "--jobs",
-    type=int,
-    default=1,
-    show_default=True,
-    help="Worker processes (ignored with --scheduler).",
-)
-@scheduler_options
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@options.jobs_and_scheduler(range_checked=False)
+@options.as_json
 @click.option(
     "--save-trajectories",
     type=click.Path(path_type=Path),
     default=None,
     help="Write every episode's trajectory to this HDF5 file.",
 )
-@click.option(
-    "--allow-robot-mismatch",
-    is_flag=True,
-    help="Evaluate a law fitted on another robot than the preset's.",
-)
+@options.allow_robot_mismatch
 @click.option(
     "--plot",
     type=click.Path(path_type=Path),
@@ -66,7 +38,7 @@ from .scheduler import dask_executor, scheduler_options
     help="Draw the first episode (episode 0) to this PNG: ball and racket heights, "
     "planned hit times and hits against time.  Needs matplotlib (the plots extra).",
 )
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@options.quiet()
 def eval_cmd(
     law: Path | None,
     oracle: bool,
@@ -108,8 +80,7 @@ def eval_cmd(
         for line in _levels(law, preset_name):
             click.echo(line)
         return
-    if (law is None) == (not oracle):
-        raise click.UsageError("give a LAW file or --oracle (not both)")
+    options.one_controller(law, oracle)
     if save_trajectories is not None:
         from prioctl.io.atomic import check_writable
 

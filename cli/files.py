@@ -6,10 +6,12 @@ from pathlib import Path
 
 import click
 
+from . import options
+
 
 @click.command("validate")
 @click.argument("file", type=click.Path(dir_okay=True, path_type=Path))
-@click.option("--quiet", "-q", is_flag=True, help="Print nothing when the file is valid.")
+@options.quiet("Print nothing when the file is valid.", short=True)
 @click.pass_context
 def validate(ctx: click.Context, file: Path, quiet: bool) -> None:
     """Check FILE against the layout its prioctl_format attribute names.

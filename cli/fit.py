@@ -12,6 +12,8 @@ from typing import Any, TypeVar
 
 import click
 
+from . import options
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -83,7 +85,7 @@ _OPTIONS: list[Callable[[Any], Any]] = [
     ),
     click.option(
         "--metric",
-        type=click.Choice(["identity", "inertia", "inverse-inertia"]),
+        type=click.Choice(options.METRICS),
         default="identity",
         show_default=True,
         help="The metric N of the weights.",
@@ -154,30 +156,21 @@ _OPTIONS: list[Callable[[Any], Any]] = [
     click.option(
         "--alpha-grid", default=None, metavar="A1,A2,...", help="Candidates of --alpha auto."
     ),
-    click.option(
-        "--seed",
-        type=click.IntRange(min=0),
-        default=0,
-        show_default=True,
-        help="Seed of every random choice (support subsample, Nystroem landmarks, bandwidth "
-        "heuristic).",
+    options.seed(
+        "every random choice (support subsample, Nystroem landmarks, bandwidth heuristic)"
     ),
 ]
 
 
 def fit_options(fn: F) -> F:
     """Decorate a command with every fit option (``settings_from`` reads them back)."""
-    for opt in reversed(_OPTIONS):
-        fn = opt(fn)
-    return fn
+    return options.together(*_OPTIONS)(fn)
 
 
 def order_fit_options(fn: F) -> F:
     """Every fit option but ``--single`` (search and reproduce fit orders; the study fits
     the single model anyway)."""
-    for opt in reversed(_OPTIONS[1:]):
-        fn = opt(fn)
-    return fn
+    return options.together(*_OPTIONS[1:])(fn)
 
 
 def settings_from(opts: dict[str, Any]) -> Any:
@@ -246,14 +239,8 @@ def report(law: Any) -> list[str]:
     "Default: the preset's order.",
 )
 @fit_options
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    required=True,
-    help="Law file to write (HDF5).",
-)
-@click.option("--force", is_flag=True, help="Replace an existing output file.")
+@options.output("Law file to write (HDF5).")
+@options.force()
 def fit(demos: Path, order: str | None, output: Path, force: bool, **opts: Any) -> None:
     """Fit a prioritized control law to DEMOS (the paper's Algorithm 1).
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from prioctl.preset import DEFAULT_PRESET
+from . import options
 
 _FORMATS = ["csv", "npz", "rosbag", "mcap"]
 
@@ -34,13 +34,7 @@ def _warnings_as_lines() -> Iterator[None]:
     metavar="NAME",
     help="The preset's primitive the log demonstrates.",
 )
-@click.option(
-    "--preset",
-    "preset_name",
-    default=DEFAULT_PRESET,
-    show_default=True,
-    help="Shipped preset name or path to a preset TOML (its robot, tasks and null-space gains).",
-)
+@options.preset(detail=" (its robot, tasks and null-space gains)")
 @click.option(
     "--format",
     "fmt",
@@ -101,21 +95,8 @@ def _warnings_as_lines() -> Iterator[None]:
     show_default=True,
     help="Savitzky-Golay polynomial order.",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    required=True,
-    help="Demonstrations file to write (HDF5, demos/1).",
-)
-@click.option(
-    "--append", is_flag=True, help="Add the primitive to an existing file of the same robot."
-)
-@click.option(
-    "--overwrite", is_flag=True, help="With --append: replace a primitive the file already holds."
-)
-@click.option("--force", is_flag=True, help="Replace an existing output file.")
-@click.option("--quiet", is_flag=True, help="Print nothing on success.")
+@options.demos_output
+@options.quiet(options.SILENT)
 def import_cmd(
     log: Path,
     primitive: str,
@@ -180,13 +161,7 @@ def import_cmd(
     show_default=True,
     help="csv, npz, rosbag (a ROS 1 .bag) or mcap (ROS 2 messages).",
 )
-@click.option(
-    "--primitive",
-    "primitives",
-    multiple=True,
-    metavar="NAME",
-    help="Primitive to export (repeatable). Default: every primitive of the file.",
-)
+@options.primitives("export", "file")
 @click.option(
     "--columns",
     default="qd,qdd,tau,xdd",
@@ -196,15 +171,9 @@ def import_cmd(
     "(applied torques), xdd (desired task accelerations). Fewer sets make a log like a "
     "real robot's (e.g. 'qd,tau').",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Folder to write <primitive>.<ext> and <primitive>.segments.csv into.",
-)
-@click.option("--force", is_flag=True, help="Replace files of the same names in the folder.")
-@click.option("--quiet", is_flag=True, help="Print nothing on success.")
+@options.output("Folder to write <primitive>.<ext> and <primitive>.segments.csv into.", folder=True)
+@options.force("Replace files of the same names in the folder.")
+@options.quiet(options.SILENT)
 def export_cmd(
     demos: Path,
     fmt: str,

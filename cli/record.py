@@ -6,30 +6,13 @@ from pathlib import Path
 
 import click
 
-from prioctl.preset import DEFAULT_PRESET
+from . import options
 
 
 @click.command("record")
-@click.option(
-    "--preset",
-    "preset_name",
-    default=DEFAULT_PRESET,
-    show_default=True,
-    help="Shipped preset name or path to a preset TOML.",
-)
-@click.option(
-    "--primitive",
-    "primitives",
-    multiple=True,
-    metavar="NAME",
-    help="Primitive to record (repeatable). Default: every primitive of the preset.",
-)
-@click.option(
-    "--seconds",
-    type=float,
-    default=None,
-    help="Simulated seconds per primitive. Default: the preset's (30 s).",
-)
+@options.preset()
+@options.primitives("record", "preset")
+@options.recording_seconds("the preset's (bouncing: 30)", range_checked=False)
 @click.option(
     "--rate",
     type=float,
@@ -44,34 +27,13 @@ from prioctl.preset import DEFAULT_PRESET
 )
 @click.option(
     "--metric",
-    type=click.Choice(["identity", "inertia", "inverse-inertia"]),
+    type=click.Choice(options.METRICS),
     default=None,
     help="Teacher metric N. Default: the preset's.",
 )
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    help="Seed of every random choice (same seed, same bits).",
-)
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    required=True,
-    help="Demonstrations file to write (HDF5).",
-)
-@click.option(
-    "--append", is_flag=True, help="Add the primitives to an existing file of the same robot."
-)
-@click.option(
-    "--overwrite",
-    is_flag=True,
-    help="With --append: record primitives the file already holds again.",
-)
-@click.option("--force", is_flag=True, help="Replace an existing output file.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@options.seed("every random choice (same seed, same bits)")
+@options.demos_output
+@options.quiet(f"{options.NO_PROGRESS} {options.SILENT}")
 def record(
     preset_name: str,
     primitives: tuple[str, ...],

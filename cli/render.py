@@ -6,25 +6,14 @@ from pathlib import Path
 
 import click
 
+from . import options
+
 
 @click.command("render")
-@click.argument("law", required=False, type=click.Path(path_type=Path))
-@click.option("--oracle", is_flag=True, help="Film the analytic teacher instead of a law.")
-@click.option(
-    "--preset",
-    "preset_name",
-    default=None,
-    help="Preset name or TOML (default: the law's embedded preset, else bouncing).",
-)
-@click.option(
-    "--level",
-    default=None,
-    metavar="NAME",
-    help="Level of difficulty, as prioctl eval's (default: the preset's, calm).",
-)
-@click.option(
-    "--seed", type=int, default=0, show_default=True, help="Seed of the throws, as eval's."
-)
+@options.law_or_oracle("Film")
+@options.preset(from_law=True)
+@options.level()
+@options.seed(options.EPISODE_SEED, range_checked=False)
 @click.option(
     "--episode",
     type=int,
@@ -32,7 +21,7 @@ import click
     show_default=True,
     help="Episode index k: the k-th episode of prioctl eval with the same seed.",
 )
-@click.option("--cap", type=int, default=None, help="Hits per episode at most (default: 100).")
+@options.cap(range_checked=False)
 @click.option(
     "--seconds",
     type=float,
@@ -42,19 +31,9 @@ import click
 )
 @click.option("--size", default="480x360", show_default=True, help="Frame size WIDTHxHEIGHT.")
 @click.option("--fps", type=int, default=25, show_default=True, help="Frames per second.")
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    required=True,
-    help="File to write: .gif or .mp4 (replaced only once the new one is complete).",
-)
-@click.option(
-    "--allow-robot-mismatch",
-    is_flag=True,
-    help="Film a law fitted on another robot than the preset's.",
-)
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@options.output("File to write: .gif or .mp4 (replaced only once the new one is complete).")
+@options.allow_robot_mismatch
+@options.quiet()
 def render_cmd(
     law: Path | None,
     oracle: bool,
@@ -80,8 +59,7 @@ def render_cmd(
     """
     import prioctl.rendering as r
 
-    if (law is None) == (not oracle):
-        raise click.UsageError("give a LAW file or --oracle (not both)")
+    options.one_controller(law, oracle)
     res = r.render(
         law,
         output,

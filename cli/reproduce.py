@@ -7,8 +7,9 @@ from typing import Any
 
 import click
 
+from . import options
 from .fit import order_fit_options, settings_from
-from .scheduler import dask_executor, scheduler_options
+from .scheduler import dask_executor
 
 
 @click.command("reproduce")
@@ -18,30 +19,18 @@ from .scheduler import dask_executor, scheduler_options
     help="A smoke run (about a minute): 3 s recordings, 3 episodes, cap 5, two λ points. "
     "Its numbers are not a result.",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    default=Path("results"),
-    show_default=True,
-    help="Folder for table.md/.json/.csv, the plots (table, levels, survival, ranks, sweep), "
+@options.output(
+    "Folder for table.md/.json/.csv, the plots (table, levels, survival, ranks, sweep), "
     "levels.csv, sweep.csv, demos.h5, laws/.",
+    default=Path("results"),
 )
-@click.option(
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=2,
-    show_default=True,
-    help="Worker processes (ignored with --scheduler).",
-)
-@scheduler_options
+@options.jobs_and_scheduler(2)
 @order_fit_options
-@click.option(
-    "--episodes",
-    type=click.IntRange(min=1),
+@options.episodes(
     default=None,
+    default_text="60; --quick 3",
     help="The fewest episodes of every linear row and the oracle at each level where the "
-    "rows differ (not saturated) [default: 60; --quick 3].",
+    "rows differ (not saturated).",
 )
 @click.option(
     "--block",
@@ -65,21 +54,11 @@ from .scheduler import dask_executor, scheduler_options
     "played even past it); more blocks go round robin to the levels where rows differ, up "
     "to --max-episodes, while the total stays within it [default: 200; --quick 12].",
 )
-@click.option(
-    "--cap",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Hits per episode at most [default: 30; --quick 5].",
-)
-@click.option(
-    "--seconds",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Seconds of recording per primitive [default: 30; --quick 3].",
-)
+@options.cap("30; --quick 5")
+@options.recording_seconds("30; --quick 3")
 @click.option("--no-kernel", is_flag=True, help="Leave out the linear+rbf kernel rows.")
-@click.option("--force", is_flag=True, help="Replace a previous study in the output folder.")
-@click.option("--quiet", is_flag=True, help="No progress lines.")
+@options.force("Replace a previous study in the output folder.")
+@options.quiet("No progress bar and no progress lines.")
 def reproduce_cmd(
     quick: bool,
     output: Path,

@@ -5,7 +5,9 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from prioctl.preset import DEFAULT_PRESET, load_preset, shipped_presets
+from prioctl.preset import load_preset
+
+from . import options
 
 AGREEMENT_TOL = 1e-8
 
@@ -16,13 +18,7 @@ def robot() -> None:
 
 
 @robot.command("check")
-@click.option(
-    "--preset",
-    "preset_name",
-    default=DEFAULT_PRESET,
-    show_default=True,
-    help=f"Shipped preset name ({', '.join(shipped_presets())}) or path to a preset TOML.",
-)
+@options.preset()
 @click.option(
     "--samples",
     default=100,
@@ -30,7 +26,7 @@ def robot() -> None:
     type=click.IntRange(min=1),
     help="Random configurations for the MuJoCo/Pinocchio comparison.",
 )
-@click.option("--seed", default=0, show_default=True, help="Seed of the random configurations.")
+@options.seed("the random configurations", range_checked=False)
 def check(preset_name: str, samples: int, seed: int) -> None:
     """Print the robot model summary and check MuJoCo against Pinocchio.
 

@@ -1,41 +1,14 @@
-"""``--scheduler`` and ``--scheduler-timeout``: run a command's episodes on a Dask cluster."""
+"""``--scheduler``: run a command's episodes on a Dask cluster (the options are
+:func:`.options.jobs_and_scheduler`)."""
 
 from __future__ import annotations
 
 import contextlib
 import sys
-from collections.abc import Callable, Iterator
-from typing import Any, TypeVar
+from collections.abc import Iterator
+from typing import Any
 
 import click
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-DEFAULT_TIMEOUT = 10.0  # [s], as prioctl.distributed.DEFAULT_TIMEOUT (not imported: light)
-
-
-def scheduler_options(f: F) -> F:
-    """Add ``--scheduler ADDRESS`` (or ``DASK_SCHEDULER_ADDRESS``) and
-    ``--scheduler-timeout SECONDS`` to a command."""
-    f = click.option(
-        "--scheduler-timeout",
-        type=click.FloatRange(min=0, min_open=True),
-        default=DEFAULT_TIMEOUT,
-        show_default=True,
-        metavar="SECONDS",
-        help="How long to try to reach the --scheduler before giving up in one line.",
-    )(f)
-    f = click.option(
-        "--scheduler",
-        envvar="DASK_SCHEDULER_ADDRESS",
-        default=None,
-        metavar="ADDRESS",
-        help="Play the episodes on the Dask cluster of this scheduler (tcp://HOST:8786; "
-        "default: $DASK_SCHEDULER_ADDRESS; '' plays them here).  --jobs is then ignored.  "
-        'Needs the dask extra: pip install -e ".[dask]".  Same seed, same results as '
-        "--jobs 1, bit for bit.",
-    )(f)
-    return f
 
 
 @contextlib.contextmanager

@@ -8,8 +8,9 @@ from typing import Any
 
 import click
 
+from . import options
 from .fit import order_fit_options, settings_from
-from .scheduler import dask_executor, scheduler_options
+from .scheduler import dask_executor
 
 
 @click.command("search")
@@ -38,14 +39,8 @@ from .scheduler import dask_executor, scheduler_options
     help="Primitives to order (default: every recorded primitive of the preset).",
 )
 @order_fit_options
-@click.option(
-    "--level",
-    default=None,
-    metavar="NAME",
-    help="Level of difficulty of the evaluation (default: the preset's, calm; "
-    "`prioctl eval --list-levels`).",
-)
-@click.option("--episodes", type=int, default=20, show_default=True, help="Episodes per order.")
+@options.level()
+@options.episodes("order", range_checked=False)
 @click.option(
     "--episode-seed",
     "episode_seed",
@@ -53,12 +48,7 @@ from .scheduler import dask_executor, scheduler_options
     default=None,
     help="Seed of the episodes (default: --seed); every order sees the same episodes.",
 )
-@click.option(
-    "--cap",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Hits per episode at most (default: 100).",
-)
+@options.cap()
 @click.option(
     "--top",
     type=int,
@@ -79,24 +69,14 @@ from .scheduler import dask_executor, scheduler_options
     show_default=True,
     help="race, greedy-race: episodes every surviving order plays between two tests.",
 )
-@click.option("--force", is_flag=True, help="Allow exhaustive search and race above 8 primitives.")
+@options.force("Allow exhaustive search and race above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
-@click.option(
-    "--jobs",
-    type=int,
-    default=1,
-    show_default=True,
-    help="Worker processes (ignored with --scheduler).",
-)
-@scheduler_options
-@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Folder for search.json, search.md and the evaluated orders' laws (laws/*.h5).",
+@options.jobs_and_scheduler(range_checked=False)
+@options.as_json
+@options.quiet()
+@options.output(
+    "Folder for search.json, search.md and the evaluated orders' laws (laws/*.h5).",
+    optional=True,
 )
 def search_cmd(
     demos: Path,

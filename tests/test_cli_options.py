@@ -108,6 +108,19 @@ def test_the_list_covers_every_command_and_the_options_shared_by_many() -> None:
     assert "-o, --output" in want["prioctl fit"] and "-q, --quiet" in want["prioctl validate"]
 
 
+def test_the_level_and_cap_help_name_the_bouncing_presets_levels_and_cap() -> None:
+    """``--level`` and ``--cap`` say bouncing's levels and cap in words: they are its own."""
+    from prioctl.preset import load_preset
+    from prioctl_cli.main import cli
+
+    ev = load_preset("bouncing").evaluation
+    for name in ("eval", "render", "search", "compare"):
+        helps = {p.name: p.help or "" for p in cli.commands[name].params}
+        assert f"(bouncing: {', '.join(ev.levels)};" in helps["level"], name
+        assert f"(bouncing: {ev.cap})" in helps["cap"] or name == "compare", name
+        assert f"(bouncing: {ev.default_level})" in helps["level"] or name == "compare", name
+
+
 if __name__ == "__main__":
     LIST.write_text(json.dumps(option_names(), indent=2, ensure_ascii=False) + "\n")
     print(f"wrote {LIST}", file=sys.stderr)
