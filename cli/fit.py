@@ -41,27 +41,21 @@ def _grid(value: str | None, name: str) -> tuple[float, ...] | None:
 
 _OPTIONS: list[Callable[[Any], Any]] = [
     click.option("--single", is_flag=True, help="Fit the single model of Table I (no hierarchy)."),
-    click.option(
+    options.choice(
         "--model",
-        type=click.Choice(["linear", "kernel"]),
-        default="linear",
-        show_default=True,
-        help="linear: du = phi'theta per level (Eq. RWR); kernel: the Woodbury dual (Eq. kernel).",
+        ["linear", "kernel"],
+        "linear: du = phi'theta per level (Eq. RWR); kernel: the Woodbury dual (Eq. kernel).",
     ),
-    click.option(
+    options.choice(
         "--kernel",
-        type=click.Choice(["linear+rbf", "rbf", "linear"]),
-        default="linear+rbf",
-        show_default=True,
-        help="Kernel of --model kernel (linear+rbf: the linear part extrapolates, the RBF part "
+        ["linear+rbf", "rbf", "linear"],
+        "Kernel of --model kernel (linear+rbf: the linear part extrapolates, the RBF part "
         "adds local detail).",
     ),
-    click.option(
+    options.choice(
         "--regularizer",
-        type=click.Choice(["rwr", "crkr"]),
-        default="rwr",
-        show_default=True,
-        help="rwr: (K + lam W^-1)^-1; crkr: the paper's cost form (K + lam diag(u'Nu))^-1.",
+        ["rwr", "crkr"],
+        "rwr: (K + lam W^-1)^-1; crkr: the paper's cost form (K + lam diag(u'Nu))^-1.",
     ),
     click.option(
         "--lam",
@@ -76,37 +70,29 @@ _OPTIONS: list[Callable[[Any], Any]] = [
         show_default=True,
         help="Weight scale alpha > 0 of exp(-alpha u'Nu), or 'auto' (chosen with lam).",
     ),
-    click.option(
+    options.choice(
         "--alpha-mode",
-        type=click.Choice(["relative", "absolute"]),
-        default="relative",
-        show_default=True,
-        help="relative: alpha / mean(u'Nu) per level.",
+        ["relative", "absolute"],
+        "relative: alpha / mean(u'Nu) per level.",
     ),
-    click.option(
+    options.choice(
         "--metric",
-        type=click.Choice(options.METRICS),
-        default="identity",
-        show_default=True,
-        help="The metric N of the weights.",
+        options.METRICS,
+        "The metric N of the weights.",
     ),
-    click.option(
+    options.choice(
         "--scaling",
-        type=click.Choice(["shared", "whitened", "per-level", "none"]),
-        default="shared",
-        show_default=True,
-        help="Feature scaling before lam acts. shared: every level's features standardized "
+        ["shared", "whitened", "per-level", "none"],
+        "Feature scaling before lam acts. shared: every level's features standardized "
         "over the union of ALL primitives' demonstrations, so a joint one primitive's data "
         "barely move is restrained, not extrapolated on the others' states; whitened: the "
         "union, also decorrelated (lowest held-out error, fewer hits in closed loop); "
         "per-level: each level's own data (prioctl 0.1); none: raw.",
     ),
-    click.option(
+    options.choice(
         "--rule",
-        type=click.Choice(["joint", "task", "task-priority"]),
-        default="joint",
-        show_default=True,
-        help="Selection rule of 'auto', on held-out variants (k-fold over recorded variants). "
+        ["joint", "task", "task-priority"],
+        "Selection rule of 'auto', on held-out variants (k-fold over recorded variants). "
         "joint: the composed law's |sum du - (u - u0)| / |u - u0|, which also sees the null "
         "space; task: its task-space error RMS(J_j u + dJ_j qd - xdd_j) / RMS(xdd_j), mean "
         "over every primitive's data and every task; task-priority: tasks weighted by rank. "
@@ -125,12 +111,10 @@ _OPTIONS: list[Callable[[Any], Any]] = [
         default=None,
         help="Kernel levels train on at most this many samples (seeded subsample).",
     ),
-    click.option(
+    options.choice(
         "--approx",
-        type=click.Choice(["exact", "nystroem"]),
-        default="exact",
-        show_default=True,
-        help="How --model kernel solves a level. exact: the n x n dual system (O(n^3), "
+        ["exact", "nystroem"],
+        "How --model kernel solves a level. exact: the n x n dual system (O(n^3), "
         "n = the level's samples; about 30 000 fit on 24 GiB); nystroem: a weighted ridge on "
         "M Nystroem features of the same kernel and bandwidth (O(n M^2); control() evaluates "
         "the kernel at M landmarks). The landmarks are drawn uniformly without replacement "
@@ -173,30 +157,37 @@ def order_fit_options(fn: F) -> F:
     return options.together(*_OPTIONS[1:])(fn)
 
 
+_AS_GIVEN = (
+    "model",
+    "kernel",
+    "regularizer",
+    "alpha_mode",
+    "metric",
+    "scaling",
+    "rule",
+    "bandwidth",
+    "max_support",
+    "approx",
+    "components",
+    "folds",
+    "seed",
+)
+"""The fit options that are :class:`~prioctl.laws.settings.FitSettings` fields as they are."""
+
+
 def settings_from(opts: dict[str, Any]) -> Any:
     """A :class:`~prioctl.laws.settings.FitSettings` from the values of :func:`fit_options`
     (they are removed from ``opts``)."""
     from prioctl.laws.settings import FitSettings
 
+    as_given = {name: opts.pop(name) for name in _AS_GIVEN}
     return FitSettings(
-        model=opts.pop("model"),
-        kernel=opts.pop("kernel"),
-        regularizer=opts.pop("regularizer"),
         lam=_number_or_auto(opts.pop("lam"), "--lam"),
         alpha=_number_or_auto(opts.pop("alpha"), "--alpha"),
-        alpha_mode=opts.pop("alpha_mode"),
-        metric=opts.pop("metric"),
         single=opts.pop("single", False),
-        scaling=opts.pop("scaling"),
-        rule=opts.pop("rule"),
-        bandwidth=opts.pop("bandwidth"),
-        max_support=opts.pop("max_support"),
-        approx=opts.pop("approx"),
-        components=opts.pop("components"),
-        folds=opts.pop("folds"),
         lam_grid=_grid(opts.pop("lam_grid"), "--lam-grid"),
         alpha_grid=_grid(opts.pop("alpha_grid"), "--alpha-grid"),
-        seed=opts.pop("seed"),
+        **as_given,
     )
 
 
@@ -230,7 +221,7 @@ def report(law: Any) -> list[str]:
 
 
 @click.command("fit")
-@click.argument("demos", type=click.Path(path_type=Path))
+@options.demos_argument
 @click.option(
     "--order",
     default=None,

@@ -16,7 +16,7 @@ The fit options are :func:`.fit.fit_options`; the Dask executor behind ``--sched
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
@@ -64,8 +64,39 @@ def _said(help: str, default_text: str | None) -> str:
     return help if default_text is None else f"{help}  [default: {default_text}]"
 
 
-def _count(minimum: int, range_checked: bool) -> Any:
-    return click.IntRange(min=minimum) if range_checked else int
+def option(
+    name: str, help: str, *, type: Any, default: Any = None, default_text: str | None = None
+) -> Decorator:
+    """An option with a value: its ``default`` shown by click, or none (the library's, the
+    preset's, a saved result's or a study's), said by ``default_text``."""
+    shown: dict[str, Any] = {"show_default": True} if default is not None else {}
+    return click.option(name, type=type, default=default, help=_said(help, default_text), **shown)
+
+
+def count(
+    name: str,
+    help: str,
+    *,
+    default: int | None = None,
+    default_text: str | None = None,
+    minimum: int = 1,
+    range_checked: bool = True,
+) -> Decorator:
+    """An integer option of at least ``minimum`` (checked by click unless not
+    ``range_checked``), as :func:`option`."""
+    kind = click.IntRange(min=minimum) if range_checked else int
+    return option(name, help, type=kind, default=default, default_text=default_text)
+
+
+def choice(name: str, choices: Sequence[str], help: str) -> Decorator:
+    """One of ``choices``, the first the default."""
+    return click.option(
+        name, type=click.Choice(choices), default=choices[0], show_default=True, help=help
+    )
+
+
+demos_argument = click.argument("demos", type=click.Path(path_type=Path))
+"""``DEMOS``: a demonstrations file to read (``fit``, ``search``)."""
 
 
 def preset(*, from_law: bool = False, detail: str = "") -> Decorator:
@@ -100,13 +131,13 @@ def level(default_text: str = "the preset's (bouncing: calm)") -> Decorator:
 
 def seed(what: str, *, default_text: str | None = None, range_checked: bool = True) -> Decorator:
     """``--seed N``: the seed of ``what``, 0 unless ``default_text`` says otherwise."""
-    help = f"Seed of {what}."
-    if default_text is not None:
-        return click.option(
-            "--seed", type=_count(0, range_checked), default=None, help=_said(help, default_text)
-        )
-    return click.option(
-        "--seed", type=_count(0, range_checked), default=0, show_default=True, help=help
+    return count(
+        "--seed",
+        f"Seed of {what}.",
+        default=0 if default_text is None else None,
+        default_text=default_text,
+        minimum=0,
+        range_checked=range_checked,
     )
 
 
@@ -120,13 +151,12 @@ def episodes(
 ) -> Decorator:
     """``--episodes N``: episodes per ``per`` (or as ``help`` says, where they are counted
     otherwise)."""
-    shown: dict[str, Any] = {"show_default": True} if default is not None else {}
-    return click.option(
+    return count(
         "--episodes",
-        type=_count(1, range_checked),
+        help or f"Episodes per {per}.",
         default=default,
-        help=_said(help or f"Episodes per {per}.", default_text),
-        **shown,
+        default_text=default_text,
+        range_checked=range_checked,
     )
 
 
@@ -134,11 +164,8 @@ def cap(
     default_text: str = "the preset's (bouncing: 100)", *, range_checked: bool = True
 ) -> Decorator:
     """``--cap N``: hits per episode at most."""
-    return click.option(
-        "--cap",
-        type=_count(1, range_checked),
-        default=None,
-        help=_said("Hits per episode at most.", default_text),
+    return count(
+        "--cap", "Hits per episode at most.", default_text=default_text, range_checked=range_checked
     )
 
 
@@ -147,12 +174,11 @@ def jobs_and_scheduler(default: int = 1, *, range_checked: bool = True) -> Decor
     ``--scheduler-timeout SECONDS``: where the episodes are played
     (:func:`.scheduler.dask_executor` reads them)."""
     return together(
-        click.option(
+        count(
             "--jobs",
-            type=_count(1, range_checked),
+            "Worker processes (ignored with --scheduler).",
             default=default,
-            show_default=True,
-            help="Worker processes (ignored with --scheduler).",
+            range_checked=range_checked,
         ),
         click.option(
             "--scheduler",
@@ -264,9 +290,10 @@ def primitives(verb: str, source: str) -> Decorator:
 
 def recording_seconds(default_text: str, *, range_checked: bool = True) -> Decorator:
     """``--seconds S``: simulated seconds of recording per primitive."""
-    return click.option(
+    kind = click.FloatRange(min=0, min_open=True) if range_checked else float
+    return option(
         "--seconds",
-        type=click.FloatRange(min=0, min_open=True) if range_checked else float,
-        default=None,
-        help=_said("Simulated seconds of recording per primitive.", default_text),
+        "Simulated seconds of recording per primitive.",
+        type=kind,
+        default_text=default_text,
     )

@@ -13,23 +13,20 @@ from . import options
 @options.preset()
 @options.primitives("record", "preset")
 @options.recording_seconds("the preset's (bouncing: 30)", range_checked=False)
-@click.option(
+@options.option(
     "--rate",
+    "Sample and control rate [Hz]; must divide the physics rate.",
     type=float,
-    default=None,
-    help="Sample and control rate [Hz]; must divide the physics rate. Default: 500.",
+    default_text="500",
 )
-@click.option(
+@options.option(
     "--noise",
+    "RMS of the smooth null-space exploration [rad/s^2].",
     type=float,
-    default=None,
-    help="RMS of the smooth null-space exploration [rad/s^2]. Default: the preset's.",
+    default_text="the preset's",
 )
-@click.option(
-    "--metric",
-    type=click.Choice(options.METRICS),
-    default=None,
-    help="Teacher metric N. Default: the preset's.",
+@options.option(
+    "--metric", "Teacher metric N.", type=click.Choice(options.METRICS), default_text="the preset's"
 )
 @options.seed("every random choice (same seed, same bits)")
 @options.demos_output

@@ -32,27 +32,19 @@ from .scheduler import dask_executor
     help="The fewest episodes of every linear row and the oracle at each level where the "
     "rows differ (not saturated).",
 )
-@click.option(
+@options.count(
     "--block",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Episodes per block: every row of a level plays each block; a level whose first "
-    "block every linear row and the oracle kept at the cap is saturated and gets no more "
-    "[default: 5; --quick 1].",
+    "Episodes per block: every row of a level plays each block; a level whose first block "
+    "every linear row and the oracle kept at the cap is saturated and gets no more.",
+    default_text="5; --quick 1",
 )
-@click.option(
-    "--max-episodes",
-    type=click.IntRange(min=1),
-    default=None,
-    help="The most episodes of a level [default: 80; --quick 3].",
-)
-@click.option(
+@options.count("--max-episodes", "The most episodes of a level.", default_text="80; --quick 3")
+@options.count(
     "--budget",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Episodes per row over all levels, first blocks and floors included (those are "
-    "played even past it); more blocks go round robin to the levels where rows differ, up "
-    "to --max-episodes, while the total stays within it [default: 200; --quick 12].",
+    "Episodes per row over all levels, first blocks and floors included (those are played "
+    "even past it); more blocks go round robin to the levels where rows differ, up to "
+    "--max-episodes, while the total stays within it.",
+    default_text="200; --quick 12",
 )
 @options.cap("30; --quick 5")
 @options.recording_seconds("30; --quick 3")

@@ -14,7 +14,7 @@ from .scheduler import dask_executor
 
 
 @click.command("search")
-@click.argument("demos", type=click.Path(path_type=Path))
+@options.demos_argument
 @click.option(
     "--strategy",
     type=click.Choice(["exhaustive", "greedy", "screened", "race", "greedy-race"]),
@@ -41,33 +41,29 @@ from .scheduler import dask_executor
 @order_fit_options
 @options.level()
 @options.episodes("order", range_checked=False)
-@click.option(
+@options.count(
     "--episode-seed",
-    "episode_seed",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Seed of the episodes (default: --seed); every order sees the same episodes.",
+    "Seed of the episodes; every order sees the same episodes.",
+    default_text="--seed",
+    minimum=0,
 )
 @options.cap()
-@click.option(
+@options.count(
     "--top",
-    type=int,
-    default=None,
-    help="screened: evaluate this many of the best-ranked orders [default: 3].",
+    "screened: evaluate this many of the best-ranked orders.",
+    default_text="3",
+    range_checked=False,
 )
-@click.option(
+@options.count(
     "--budget",
-    type=int,
-    default=None,
-    help="race: most episodes summed over the orders, at least one block of every order "
-    "[default: 15 % of exhaustive's n! x --episodes].",
+    "race: most episodes summed over the orders, at least one block of every order.",
+    default_text="15 % of exhaustive's n! x --episodes",
+    range_checked=False,
 )
-@click.option(
+@options.count(
     "--block",
-    type=click.IntRange(min=1),
+    "race, greedy-race: episodes every surviving order plays between two tests.",
     default=5,
-    show_default=True,
-    help="race, greedy-race: episodes every surviving order plays between two tests.",
 )
 @options.force("Allow exhaustive search and race above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
