@@ -7,7 +7,7 @@ same in every ``prioctl COMMAND --help`` and in the CLI reference page (``docs/c
 generated from these texts).
 
 Defaults and types are those each command had.  ``range_checked=False`` keeps a plain
-integer where the library checks the value (its one-line error, exit status 1) instead of
+number where the library checks the value (its one-line error, exit status 1) instead of
 click (a usage error, exit status 2).
 
 The fit options are :func:`.fit.fit_options`; the Dask executor behind ``--scheduler`` is
