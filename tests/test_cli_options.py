@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import click
+from click.testing import CliRunner
 
 LIST = Path(__file__).resolve().parent / "data" / "cli_options.json"
 REGENERATE = ".venv/bin/python tests/test_cli_options.py"
@@ -47,15 +48,23 @@ def _spellings(opt: click.Option) -> str:
     )
 
 
+def _help_option(ctx: click.Context) -> list[str]:
+    """The help option's spellings in a run of the command (``-h, --help``).  Not
+    ``get_params``' own: click keeps the first help option it made for a command, and a
+    test that invoked the command alone (``test_validate``) left one without ``-h``."""
+    cmd = ctx.command
+    names = cmd.get_help_option_names(ctx) if cmd.add_help_option else []
+    return [_spellings(click.Option(sorted(names), is_flag=True))] if names else []
+
+
 def option_names() -> dict[str, list[str]]:
     """Every command's options as in its ``--help`` (the help option included)."""
     from prioctl_cli.main import cli
 
     out: dict[str, list[str]] = {}
     for path, ctx in _contexts(cli, ("prioctl",)):
-        params = ctx.command.get_params(ctx)
-        opts = [p for p in params if isinstance(p, click.Option) and not p.hidden]
-        out[path] = sorted(_spellings(o) for o in opts)
+        opts = [p for p in ctx.command.params if isinstance(p, click.Option) and not p.hidden]
+        out[path] = sorted([*(_spellings(o) for o in opts), *_help_option(ctx)])
     return out
 
 
@@ -86,9 +95,8 @@ def test_a_renamed_option_or_a_lost_short_spelling_is_a_difference() -> None:
     def cmd() -> None: ...
 
     ctx = click.Context(cmd, info_name="cmd")
-    have = {
-        "cmd": sorted(_spellings(p) for p in cmd.get_params(ctx) if isinstance(p, click.Option))
-    }
+    opts = [p for p in cmd.params if isinstance(p, click.Option)]
+    have = {"cmd": sorted([*(_spellings(p) for p in opts), *_help_option(ctx)])}
     assert have == {"cmd": ["--color / --no-color", "--help", "-o, --output"]}
     assert differences(have, have) == []
     lost_short = {"cmd": ["--color / --no-color", "--help", "--output"]}
@@ -97,6 +105,14 @@ def test_a_renamed_option_or_a_lost_short_spelling_is_a_difference() -> None:
         "cmd: new options: -o, --output",
     ]
     assert differences({**have, "gone": []}, have) == ["gone: the command is gone"]
+
+
+def test_the_help_option_is_the_one_of_a_run_whatever_ran_before() -> None:
+    """A command invoked alone first (no ``-h`` from the group) does not change the list."""
+    from prioctl_cli.files import validate
+
+    CliRunner().invoke(validate, ["--help"])
+    assert "-h, --help" in option_names()["prioctl validate"]
 
 
 def test_the_list_covers_every_command_and_the_options_shared_by_many() -> None:
