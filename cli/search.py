@@ -8,12 +8,13 @@ from typing import Any
 
 import click
 
+from . import options
 from .fit import order_fit_options, settings_from
-from .scheduler import dask_executor, scheduler_options
+from .scheduler import dask_executor
 
 
 @click.command("search")
-@click.argument("demos", type=click.Path(path_type=Path))
+@options.demos_argument
 @click.option(
     "--strategy",
     type=click.Choice(["exhaustive", "greedy", "screened", "race", "greedy-race", "soft"]),
@@ -41,92 +42,63 @@ from .scheduler import dask_executor, scheduler_options
     help="Primitives to order (default: every recorded primitive of the preset).",
 )
 @order_fit_options
-@click.option(
-    "--level",
-    default=None,
-    metavar="NAME",
-    help="Level of difficulty of the evaluation (default: the preset's, calm; "
-    "`prioctl eval --list-levels`).",
-)
-@click.option("--episodes", type=int, default=20, show_default=True, help="Episodes per order.")
-@click.option(
+@options.level()
+@options.episodes("order", range_checked=False)
+@options.count(
     "--episode-seed",
-    "episode_seed",
-    type=click.IntRange(min=0),
-    default=None,
-    help="Seed of the episodes (default: --seed); every order sees the same episodes.",
+    "Seed of the episodes; every order sees the same episodes.",
+    default_text="--seed",
+    minimum=0,
 )
-@click.option(
-    "--cap",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Hits per episode at most (default: 100).",
-)
-@click.option(
+@options.cap()
+@options.count(
     "--top",
-    type=int,
-    default=None,
-    help="screened: evaluate this many of the best-ranked orders [default: 3].",
+    "screened: evaluate this many of the best-ranked orders.",
+    default_text="3",
+    range_checked=False,
 )
-@click.option(
+@options.count(
     "--budget",
-    type=int,
-    default=None,
-    help="race: most episodes summed over the orders, at least one block of every order "
-    "[default: 15 % of exhaustive's n! x --episodes].",
+    "race, soft: most episodes the race plays, summed over the orders; at least the first "
+    "test's 5 episodes of every order.",
+    default_text="15 % of exhaustive's n! x --episodes",
+    range_checked=False,
 )
-@click.option(
+@options.count(
     "--block",
-    type=click.IntRange(min=1),
-    default=None,
-    help="race, greedy-race, soft: episodes every surviving order plays between two tests "
-    "[default: 5].",
+    "race, greedy-race, soft: episodes every surviving order plays between two tests.",
+    default_text="5",
 )
-@click.option(
+@options.count(
     "--soft-orders",
-    "soft_orders",
-    type=click.IntRange(min=2),
-    default=None,
-    help="soft: how many of the best orders the soft law blends [default: 3].",
+    "soft: how many of the best orders the soft law blends.",
+    default_text="3",
+    minimum=2,
 )
-@click.option(
+@options.count(
     "--trials",
-    type=click.IntRange(min=1),
-    default=None,
-    help="soft: optuna trials of the weights, the best order alone and the uniform blend "
-    "first [default: 30].",
+    "soft: optuna trials of the weights, the best order alone and the uniform blend first.",
+    default_text="30",
 )
 @click.option(
     "--sampler",
     type=click.Choice(["cmaes", "tpe"]),
     default=None,
-    help="soft: optuna's sampler of the weights, seeded by --seed [default: cmaes].",
+    help="soft: optuna's sampler of the weights, seeded by --seed. [default: cmaes]",
 )
-@click.option(
+@options.count(
     "--soft-episodes",
-    "soft_episodes",
-    type=click.IntRange(min=1),
-    default=None,
-    help="soft: episodes of each trial, the same for every trial [default: --episodes].",
+    "soft: episodes of each trial, the same for every trial.",
+    default_text="--episodes",
 )
-@click.option("--force", is_flag=True, help="Allow exhaustive search and race above 8 primitives.")
+@options.force("Allow exhaustive search and race above 8 primitives.")
 @click.option("--overwrite", is_flag=True, help="Replace a previous search in the -o folder.")
-@click.option(
-    "--jobs",
-    type=int,
-    default=1,
-    show_default=True,
-    help="Worker processes (ignored with --scheduler).",
-)
-@scheduler_options
-@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Folder for search.json, search.md and the evaluated orders' laws (laws/*.h5).",
+@options.jobs_and_scheduler(range_checked=False)
+@options.as_json
+@options.quiet()
+@options.output(
+    "Folder for search.json, search.md and the evaluated orders' laws (laws/*.h5).",
+    optional=True,
 )
 def search_cmd(
     demos: Path,
