@@ -108,7 +108,7 @@ class SoftTuning:
             "mean_hits": self.mean_hits,
             "best_trial": self.best_trial,
             "episodes_spent": self.episodes_spent,
-            "trials": [
+            "history": [
                 {
                     "weights": [float(x) for x in w],
                     "mean_hits": float(m) if math.isfinite(m) else None,

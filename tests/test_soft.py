@@ -262,6 +262,8 @@ def test_search_soft_writes_the_soft_law_and_its_comparison(
     assert soft["compared_with"] == data["pick"]
     assert ",".join(law.blend.orders[0]) == soft["orders"][0]  # the pick first
     assert list(soft["comparison"]) == ["rough", "harsh", "extreme"]
+    assert soft["trials"] == len(soft["history"]) == 3  # every trial's weights and mean
+    assert soft["history"][0]["weights"] == [1.0, 0.0]
     for c in soft["comparison"].values():
         assert c["episodes"] == 5 and c["a"] == "soft"
     assert "soft −" in res.output
