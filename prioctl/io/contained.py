@@ -23,22 +23,37 @@ Allowed filters (:data:`ALLOWED_FILTERS`): deflate (gzip), shuffle, Fletcher-32 
 every HDF5) and LZF (built into h5py).  prioctl writes none of them; files written by
 other tools that use them (a user's own ``h5py`` export with ``compression="gzip"``) load.
 Soft links stay inside the file and are left to the layout check (a prioctl file has none).
+
+This is the lowest module of the HDF5 checks (it imports none of the others): the errors
+every reader catches on a damaged file (:data:`READ_ERRORS`) and the memory budget
+(:func:`memory_budget`, re-exported by :mod:`prioctl.io.integrity`) are defined here.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import re
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-__all__ = ["ALLOWED_FILTERS", "Reach", "reach_problems"]
+from prioctl.errors import PrioctlError
+
+__all__ = [
+    "ALLOWED_FILTERS",
+    "BUDGET_ENV",
+    "MEMORY_BUDGET",
+    "READ_ERRORS",
+    "Reach",
+    "memory_budget",
+    "reach_problems",
+]
 
 ALLOWED_FILTERS: dict[int, str] = {1: "gzip", 2: "shuffle", 3: "fletcher32", 32000: "lzf"}
 """HDF5 filter ids prioctl reads (every other filter is refused before it is loaded)."""
 
-_MAX_OBJECTS = 1_000_000
-# what h5py raises on damaged metadata (its errors subclass these)
-_ERRORS: tuple[type[Exception], ...] = (
+READ_ERRORS: tuple[type[Exception], ...] = (
     OSError,
     LookupError,
     ValueError,
@@ -46,8 +61,18 @@ _ERRORS: tuple[type[Exception], ...] = (
     TypeError,
     ArithmeticError,
     MemoryError,
-    UnicodeError,
 )
+"""What reading a damaged HDF5 file can raise from h5py (its errors subclass these) and
+numpy (``UnicodeError`` among them, a ``ValueError``): caught by every reader of the
+package (this module, :mod:`prioctl.io.integrity`, :mod:`prioctl.io.layout`)."""
+
+MEMORY_BUDGET = 2 << 30
+"""Most bytes one dataset or attribute may declare (2 GiB) unless ``PRIOCTL_MEMORY_BUDGET``
+says otherwise."""
+
+BUDGET_ENV = "PRIOCTL_MEMORY_BUDGET"
+
+_MAX_OBJECTS = 1_000_000
 _MAX_DEPTH = 64
 
 
@@ -64,7 +89,28 @@ def _text(raw: object) -> str:
     return str(raw)
 
 
-def _size_text(n: float) -> str:
+def memory_budget() -> int:
+    """The most bytes one dataset or attribute may declare: ``PRIOCTL_MEMORY_BUDGET``
+    (bytes, or a number with ``k``, ``M``, ``G`` or ``T``: powers of 1024) or 2 GiB."""
+    text = os.environ.get(BUDGET_ENV, "").strip()
+    if not text:
+        return MEMORY_BUDGET
+    return _parse_budget(text)
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_budget(text: str) -> int:
+    m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)\s*([kKmMgGtT]?)i?[bB]?", text)
+    if m is None:
+        raise PrioctlError(
+            f"{BUDGET_ENV}={text!r} is not a size in bytes (for example 2G, 512M or 1000000)"
+        )
+    scale = 1 << (10 * " kmgt".index(m[2].lower() or " "))
+    return int(float(m[1]) * scale)
+
+
+def size_text(n: float) -> str:
+    """A size in bytes for messages: ``20.5 kB``, ``4.29 GB``."""
     for unit, k in (("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if n >= k:
             return f"{n / k:.3g} {unit}"
@@ -110,7 +156,7 @@ def _dataset_problem(dsid: Any, budget: int) -> str | None:
         if nbytes > budget:
             return (
                 f"declares chunks of {' × '.join(str(c) for c in chunks)} "
-                f"({_size_text(nbytes)}), more than the memory budget of {_size_text(budget)}"
+                f"({size_text(nbytes)}), more than the memory budget of {size_text(budget)}"
             )
     return None
 
@@ -126,7 +172,7 @@ def reach_problems(
     Args:
         f: an open ``h5py.File`` (or group: its objects below it).
         budget: most bytes one chunk may declare (default
-            :func:`prioctl.io.integrity.memory_budget`).
+            :func:`memory_budget`).
         announce: called with each HDF5 path before it is inspected (the crash test's
             progress).
 
@@ -140,8 +186,6 @@ def reach_problems(
     from h5py import h5d, h5g, h5l, h5o
 
     if budget is None:
-        from prioctl.io.integrity import memory_budget
-
         budget = memory_budget()
     out: list[Reach] = []
     seen: set[int] = set()
@@ -157,7 +201,7 @@ def reach_problems(
         note(path)
         try:
             gid.links.iterate(lambda name, i: links.append((name, i.type, i.u)), info=True)
-        except _ERRORS as exc:
+        except READ_ERRORS as exc:
             raise _UnreadableError(path, exc) from None
         count += len(links)
         if count > _MAX_OBJECTS:
@@ -173,7 +217,7 @@ def reach_problems(
             if link_type == h5l.TYPE_EXTERNAL:
                 try:
                     target = gid.links.get_val(name)
-                except _ERRORS:
+                except READ_ERRORS:
                     target = None
                 where = f" to {_text(target[0])!r}:{_text(target[1])}" if target else ""
                 out.append(
@@ -208,7 +252,7 @@ def reach_problems(
                         out.append(Reach(sub, problem))
                 else:
                     continue
-            except _ERRORS as exc:
+            except READ_ERRORS as exc:
                 raise _UnreadableError(sub, exc) from None
             if child is not None:
                 group(child, sub, depth + 1)

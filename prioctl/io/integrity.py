@@ -68,11 +68,9 @@ safe default, ``isolate=False`` the opt-out.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import math
 import os
-import re
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -82,6 +80,13 @@ from typing import Any, NamedTuple, NoReturn
 import numpy as np
 
 from prioctl.errors import PrioctlError
+from prioctl.io.contained import (
+    BUDGET_ENV,
+    MEMORY_BUDGET,
+    READ_ERRORS,
+    memory_budget,
+    size_text,
+)
 
 __all__ = [
     "ALGORITHM",
@@ -108,12 +113,6 @@ ALGORITHM = "sha256/1"
 GROUP = "integrity"
 """The manifest's group under the root."""
 
-MEMORY_BUDGET = 2 << 30
-"""Most bytes one dataset or attribute may declare (2 GiB) unless ``PRIOCTL_MEMORY_BUDGET``
-says otherwise."""
-
-BUDGET_ENV = "PRIOCTL_MEMORY_BUDGET"
-
 COMPRESSION_RATIO = 1100
 """Most a filtered (compressed) chunked dataset may declare per byte of the file (deflate
 compresses at most about 1032:1)."""
@@ -134,18 +133,6 @@ CHECKSUM_MESSAGES = frozenset({MISMATCH, _MISSING, _UNLISTED})
 """The problems of checksums proper (the others, of sizes and reading, stop a read at once)."""
 _MAX_MEMBERS = 1_000_000
 _MAX_DEPTH = 64
-
-# What reading a damaged file can raise from h5py (its errors subclass these) and numpy.
-_READ_ERRORS: tuple[type[Exception], ...] = (
-    OSError,
-    LookupError,
-    ValueError,
-    RuntimeError,
-    TypeError,
-    ArithmeticError,
-    MemoryError,
-    UnicodeError,
-)
 
 
 class UnverifiedFileWarning(UserWarning):
@@ -168,33 +155,6 @@ class _BadFileError(Exception):
 
 
 # --------------------------------------------------------------------------- sizes
-
-
-def memory_budget() -> int:
-    """The most bytes one dataset or attribute may declare: ``PRIOCTL_MEMORY_BUDGET``
-    (bytes, or a number with ``k``, ``M``, ``G`` or ``T``: powers of 1024) or 2 GiB."""
-    text = os.environ.get(BUDGET_ENV, "").strip()
-    if not text:
-        return MEMORY_BUDGET
-    return _parse_budget(text)
-
-
-@functools.lru_cache(maxsize=8)
-def _parse_budget(text: str) -> int:
-    m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)\s*([kKmMgGtT]?)i?[bB]?", text)
-    if m is None:
-        raise PrioctlError(
-            f"{BUDGET_ENV}={text!r} is not a size in bytes (for example 2G, 512M or 1000000)"
-        )
-    scale = 1 << (10 * " kmgt".index(m[2].lower() or " "))
-    return int(float(m[1]) * scale)
-
-
-def _size_text(n: float) -> str:
-    for unit, k in (("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
-        if n >= k:
-            return f"{n / k:.3g} {unit}"
-    return f"{n / 1e3:.3g} kB" if n >= 1e3 else f"{int(n)} bytes"
 
 
 def _dtype_text(dt: np.dtype[Any]) -> str:
@@ -237,18 +197,18 @@ def declared_problem(
         if nbytes > limit:
             kind = f"{COMPRESSION_RATIO}× the file's" if filtered else "the file's"
             return (
-                f"{what} ({_size_text(nbytes)}), more than {kind} {_size_text(file_size)} "
+                f"{what} ({size_text(nbytes)}), more than {kind} {size_text(file_size)} "
                 "can hold (the file is corrupted)"
             )
     if nbytes > budget:
         return (
-            f"{what} ({_size_text(nbytes)}), more than the memory budget of "
-            f"{_size_text(budget)} ({BUDGET_ENV})"
+            f"{what} ({size_text(nbytes)}), more than the memory budget of "
+            f"{size_text(budget)} ({BUDGET_ENV})"
         )
     if chunks is not None and cbytes > budget:
         return (
             f"declares chunks of {' × '.join(str(int(n)) for n in chunks)} "
-            f"({_size_text(cbytes)}), more than the memory budget of {_size_text(budget)}"
+            f"({size_text(cbytes)}), more than the memory budget of {size_text(budget)}"
         )
     return None
 
@@ -294,7 +254,7 @@ def _members(f: Any) -> list[_Member]:
         _announce(path)
         try:
             gid.links.iterate(lambda name, info: links.append((name, info.type)), info=True)
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
         count += len(links)
         if count > _MAX_MEMBERS:
@@ -319,7 +279,7 @@ def _members(f: Any) -> list[_Member]:
                     )
                 child = h5g.open(gid, name) if is_group else None
                 seen.add(info.addr)
-            except _READ_ERRORS as exc:
+            except READ_ERRORS as exc:
                 raise _unreadable(sub, exc) from None
             if info.type == h5o.TYPE_DATASET:
                 out.append(_Member(sub, "dataset", sub))
@@ -333,7 +293,7 @@ def _members(f: Any) -> list[_Member]:
     _announce("/")
     try:
         root = h5o.get_info(f.id)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable("/", exc) from None
     seen.add(root.addr)
     if root.num_attrs:
@@ -343,7 +303,7 @@ def _members(f: Any) -> list[_Member]:
         _announce(path)
         try:
             names = sorted(str(n) for n in (f if path == "/" else f[path]).attrs)
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
         out.extend(_Member(_attr_path(path, n), "attribute", path, n) for n in names)
     return sorted(out, key=lambda m: m.path)
@@ -399,7 +359,7 @@ def _digest(kind: str, dt: np.dtype[Any], shape: tuple[int, ...] | None, value: 
 def _file_size(f: Any) -> int | None:
     try:
         return int(f.id.get_filesize())
-    except _READ_ERRORS:
+    except READ_ERRORS:
         return None
 
 
@@ -425,7 +385,7 @@ def raw_reader(f: Any, data: bytes | None = None) -> Raw | None:
         return lambda offset, size: data[offset : offset + size]
     try:
         fd = f.id.get_vfd_handle()
-    except _READ_ERRORS:
+    except READ_ERRORS:
         return None
     if not isinstance(fd, int):
         return None
@@ -472,8 +432,8 @@ def vlen_problem(ds: Any, raw: Raw, file_size: int) -> str | None:
     total *= itemsize
     if total > file_size:
         return (
-            f"declares variable-length data of {_size_text(total)}, more than the file's "
-            f"{_size_text(file_size)} can hold (the file is corrupted)"
+            f"declares variable-length data of {size_text(total)}, more than the file's "
+            f"{size_text(file_size)} can hold (the file is corrupted)"
         )
     return None
 
@@ -489,13 +449,13 @@ def read_dataset(ds: Any, path: str, file_size: int | None, raw: Raw | None = No
         problem = declared_problem(shape, dt, file_size=file_size, filtered=filtered, chunks=chunks)
         if problem is None and raw is not None and file_size is not None:
             problem = vlen_problem(ds, raw, file_size)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(path, exc) from None
     if problem is not None:
         raise _BadFileError(path, problem)
     try:
         return ds[()]
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(path, exc) from None
 
 
@@ -509,7 +469,7 @@ def _attribute(obj: Any, name: str, path: str, file_size: int | None) -> tuple[A
     try:
         aid = h5a.open(obj.id, name.encode("utf-8", "surrogateescape"))
         dt, shape = aid.dtype, aid.shape
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(path, exc) from None
     problem = declared_problem(shape, dt, file_size=file_size)
     if problem is not None:
@@ -521,7 +481,7 @@ def _attribute(obj: Any, name: str, path: str, file_size: int | None) -> tuple[A
         full, base = (shape + dt.subdtype[1], dt.subdtype[0]) if dt.subdtype else (shape, dt)
         value = np.zeros(full, dtype=base)
         aid.read(value, mtype=htype)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(path, exc) from None
     return dt, shape, value
 
@@ -539,7 +499,7 @@ def _member_digest(
 
     try:
         obj = get(m.obj) if m.kind != "link" else get("/").get(m.obj, getlink=True)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(m.path, exc) from None
     if m.kind == "dataset":
         value = read_dataset(obj, m.path, file_size, raw)
@@ -557,7 +517,7 @@ def _member_digest(
         return hashlib.sha256(f"link\0{text}".encode("utf-8", "surrogatepass")).hexdigest()
     try:
         tag = _type_tag(obj.dtype)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(m.path, exc) from None
     return hashlib.sha256(f"datatype\0{tag}".encode()).hexdigest()
 
@@ -605,7 +565,7 @@ def _read_manifest(f: Any, file_size: int | None, raw: Raw | None) -> dict[str, 
     try:
         present = GROUP in f
         g = f[GROUP] if present else None
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(where, exc) from None
     if g is None:
         return None
@@ -613,7 +573,7 @@ def _read_manifest(f: Any, file_size: int | None, raw: Raw | None) -> dict[str, 
         raise _BadFileError(where, "is not the checksum manifest group (the file is corrupted)")
     try:
         algorithm = g.attrs.get("algorithm")
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise _unreadable(f"{where}@algorithm", exc) from None
     if isinstance(algorithm, bytes):
         algorithm = algorithm.decode("utf-8", "replace")
@@ -629,7 +589,7 @@ def _read_manifest(f: Any, file_size: int | None, raw: Raw | None) -> dict[str, 
         try:
             ds = g.get(name)
             stored = g.attrs.get(f"{name}_sha256")
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             raise _unreadable(path, exc) from None
         if not isinstance(ds, h5py.Dataset):
             raise _BadFileError(path, "missing from the checksum manifest (the file is corrupted)")
@@ -744,7 +704,7 @@ class Checker:
         return value
 
 
-_SKIPPED: tuple[type[Exception], ...] = (_BadFileError, *_READ_ERRORS)
+_SKIPPED: tuple[type[Exception], ...] = (_BadFileError, *READ_ERRORS)
 
 
 def read_all(checker: Checker) -> None:

@@ -52,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 
 from prioctl.errors import PrioctlError, UnknownNameError
+from prioctl.io.contained import READ_ERRORS
 from prioctl.io.integrity import Raw, declared_problem, raw_reader, vlen_problem
 
 __all__ = [
@@ -80,17 +81,6 @@ _MAX_QUOTE = 80
 _STALL_SECONDS = 30.0
 #: Most reruns of an isolated check after crashes, each skipping one more crashing step.
 _MAX_RERUNS = 16
-
-# What reading a damaged file can raise from h5py (its errors subclass these) and numpy.
-_READ_ERRORS: tuple[type[Exception], ...] = (
-    OSError,
-    LookupError,
-    ValueError,
-    RuntimeError,
-    TypeError,
-    ArithmeticError,
-    MemoryError,
-)
 
 _DTYPE_NAMES = ("float64", "int64", "bool", "string")
 _NUMERIC_DTYPES = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype(bool)}
@@ -646,7 +636,7 @@ class _Walker:
         self.format: str | None = layout.get("format")
         self.file_size: int | None = None
         self.raw: Raw | None = None
-        with contextlib.suppress(*_READ_ERRORS):
+        with contextlib.suppress(*READ_ERRORS):
             self.file_size = int(root.file.id.get_filesize())
             self.raw = raw_reader(root.file)
 
@@ -667,14 +657,14 @@ class _Walker:
             return "error", None
         try:
             link = grp.get(name, getlink=True)
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return "error", None
         if link is None:
             return "missing", None
         try:
             obj = grp[name]
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             if isinstance(link, h5py.SoftLink):
                 self.add(path, f"dangling soft link to {link.path}")
             elif isinstance(link, h5py.ExternalLink):
@@ -739,7 +729,7 @@ class _Walker:
             return
         try:
             present = name in grp.attrs
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return
         if not present:
@@ -749,7 +739,7 @@ class _Walker:
         try:
             aid = grp.attrs.get_id(name)
             dt, shape = aid.dtype, aid.shape
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return
         if shape is None:
@@ -766,7 +756,7 @@ class _Walker:
         self.shape(path, tuple(int(n) for n in shape), spec.get("shape", []), scope)
         try:
             value = np.asarray(grp.attrs[name])
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return
         is_format = scope.parent is None and name == FORMAT_ATTRIBUTE and self.format is not None
@@ -819,7 +809,7 @@ class _Walker:
             return
         try:
             dt, shape = obj.dtype, obj.shape
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return
         want = spec.get("dtype", "")
@@ -844,7 +834,7 @@ class _Walker:
         try:
             present = "unit" in obj.attrs
             value = obj.attrs["unit"] if present else None
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(upath, exc)
             return
         if not present:
@@ -864,7 +854,7 @@ class _Walker:
         try:
             chunked = obj.chunks is not None
             stored = int(obj.id.get_storage_size())
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return True
         limit = 1100 * stored if chunked else (self.file_size or 0) + (1 << 20)
@@ -900,7 +890,7 @@ class _Walker:
         if is_text and self.raw is not None and self.file_size is not None:
             try:
                 too_long = vlen_problem(obj, self.raw, self.file_size)
-            except _READ_ERRORS as exc:
+            except READ_ERRORS as exc:
                 self.unreadable(path, exc)
                 return
             if too_long is not None:
@@ -917,7 +907,7 @@ class _Walker:
                 where = f" in the block from index {_index_text(start)}" if start else ""
                 self.add(path, f"not valid UTF-8{where}: {exc.reason}")
                 break
-            except _READ_ERRORS as exc:
+            except READ_ERRORS as exc:
                 self.unreadable(path, exc)
                 break
             self._feed(checks, want, block, tuple(s.start for s in sel))
@@ -955,7 +945,7 @@ class _Walker:
                 self.group(obj, path, gspec, scope)
         try:
             names: list[str] | None = [str(n) for n in grp] if self.step("list", gpath) else None
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             self.add(gpath, f"cannot list the members: {_error_text(exc)}")
             names = None
         if names is None:
@@ -1007,7 +997,7 @@ class _Walker:
             if not isinstance(other, h5py.Group):
                 return  # reported where that group is checked
             theirs = [str(n) for n in other if other.get(n, getclass=True) is h5py.Group]
-        except _READ_ERRORS:
+        except READ_ERRORS:
             return  # reported where that group is checked
         rule = f"{gpath} must hold {'the same groups as' if exact else 'every group of'} {target}"
         for name in theirs:
@@ -1413,7 +1403,7 @@ def _walk(h5: Any, layout: Mapping[str, Any], sink: _Sink, *, reach: bool = True
     walker = _Walker(h5, layout, sink)
     try:
         gpath = str(h5.name) if h5.name else "/"
-    except _READ_ERRORS:
+    except READ_ERRORS:
         gpath = "/"
     walker.group(h5, gpath, layout.get("root", {}), None)
 
@@ -1494,7 +1484,7 @@ def _read_format(h5: Any, sink: _Sink) -> tuple[str | None, Issue | None]:
             msg = f"missing: not a prioctl file (this prioctl reads {_reads()})"
             return None, Issue(path, msg)
         value = h5.attrs[FORMAT_ATTRIBUTE]
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         return None, Issue(path, f"cannot read: {_error_text(exc)}")
     if isinstance(value, str | bytes | np.str_ | np.bytes_):
         return _text(value), None
@@ -1562,7 +1552,7 @@ def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
     except OSError as exc:
         sink.add(Issue("/", _open_problem(path, exc)))
         return None
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         sink.add(Issue("/", f"cannot open as HDF5: {_error_text(exc)}"))
         return None
     try:
@@ -1571,7 +1561,7 @@ def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
         if sink.step("close", "/"):
             try:
                 h5.close()
-            except _READ_ERRORS as exc:
+            except READ_ERRORS as exc:
                 sink.add(Issue("/", f"cannot close: {_error_text(exc)}"))
 
 
