@@ -314,7 +314,9 @@ def _open_in_memory(
     name = os.path.join(tempfile.gettempdir(), f".prioctl-in-memory-{uuid.uuid4().hex}", final.name)
     if not append:  # no backing store: nothing is created or read under that name
         return h5py.File(name, "w", driver="core", backing_store=False, libver=libver, **kwargs)
-    image = _read_whole(final)
+    from prioctl.io.h5open import read_regular_file
+
+    image = read_regular_file(final, OutputPathError)
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     fapl.set_fapl_core(backing_store=False)
     fapl.set_file_image(image)  # copied: the library holds its own image
@@ -322,18 +324,6 @@ def _open_in_memory(
         low, high = (getattr(h5py.h5f, _LIBVER[v]) for v in libver)
         fapl.set_libver_bounds(low, high)
     return h5py.File(h5py.h5f.open(os.fsencode(name), h5py.h5f.ACC_RDWR, fapl=fapl))
-
-
-def _read_whole(path: Path) -> bytes:
-    from prioctl.io.h5open import not_a_regular_file
-
-    problem = not_a_regular_file(path)  # a FIFO would block, a device never end
-    if problem is not None:
-        raise OutputPathError(problem)
-    try:
-        return path.read_bytes()
-    except OSError as exc:
-        raise OutputPathError(f"Cannot read {path}: {exc.strerror or exc}") from None
 
 
 def _identity(path: Path) -> tuple[int, int, int, int] | None:

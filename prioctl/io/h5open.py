@@ -34,6 +34,19 @@ def not_a_regular_file(path: Path) -> str | None:
     return f"{path} is {kind}, not an HDF5 file; give a file"
 
 
+def read_regular_file(path: Path, error: type[PrioctlError]) -> bytes:
+    """The bytes of the file ``path``, or ``error`` in one line: a FIFO, a device or a
+    folder is refused before it is opened (:func:`not_a_regular_file`: a FIFO would block,
+    a device never end), an OS error names the file."""
+    problem = not_a_regular_file(path)
+    if problem is not None:
+        raise error(problem)
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise error(f"Cannot read {path}: {exc.strerror or exc}") from None
+
+
 def open_readonly(path: Path, error: type[PrioctlError]) -> Any:
     """``h5py.File(path, "r")``, or ``error`` naming the file and what is wrong with it.
 

@@ -449,15 +449,9 @@ def read_law_bytes(path: str | os.PathLike[str]) -> bytes:
     p = Path(path)
     if not p.exists():
         raise LawFileError(f"{p} does not exist")
-    from prioctl.io.h5open import not_a_regular_file
+    from prioctl.io.h5open import read_regular_file
 
-    problem = not_a_regular_file(p)  # a FIFO would block, a device never end
-    if problem is not None:
-        raise LawFileError(problem)
-    try:
-        return p.read_bytes()
-    except OSError as exc:
-        raise LawFileError(f"Cannot read {p}: {exc.strerror or exc}") from None
+    return read_regular_file(p, LawFileError)
 
 
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"  # at 0, 512, 1024, 2048, ... (after a user block)
