@@ -441,12 +441,12 @@ _THREADED_LOAD = textwrap.dedent(
     import sys, threading
     stop = threading.Event()
     threading.Thread(target=stop.wait, daemon=True).start()  # forking is unsafe now
-    from prioctl.io import layout
+    from prioctl.io import isolation
     from prioctl.io.laws import load_law
-    assert not layout._can_fork()
+    assert not isolation._can_fork()
     calls = []
-    real = layout._spawn
-    layout._spawn = lambda *a: calls.append(1) or real(*a)
+    real = isolation._spawn
+    isolation._spawn = lambda *a: calls.append(1) or real(*a)
     if sys.argv[2] == "no-python":
         sys.executable = "/nonexistent/python"
     data = open(sys.argv[1], "rb").read() if sys.argv[2] == "bytes" else sys.argv[1]
@@ -489,18 +489,18 @@ def test_the_same_bytes_are_spawned_once_per_process(
     episodes is read in a new Python process once, not at every load (0.3 s each)."""
     import threading
 
-    from prioctl.io import layout
+    from prioctl.io import isolation
 
     calls: list[int] = []
-    real = layout._run_child
-    monkeypatch.setattr(layout, "_run_child", lambda *a: calls.append(1) or real(*a))
+    real = isolation._run_child
+    monkeypatch.setattr(isolation, "_run_child", lambda *a: calls.append(1) or real(*a))
     monkeypatch.setattr(integrity, "_SPAWN_CLEARED", set())
     data = sources["law"].read_bytes()
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
     try:
-        assert not layout._can_fork()
+        assert not isolation._can_fork()
         for _ in range(3):
             load_law(data, source="a law")
         assert len(calls) == 1

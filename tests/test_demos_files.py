@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import prioctl.io.layout as layout_mod
+import prioctl.io.isolation as isolation_mod
 from prioctl.errors import PrioctlError
 from prioctl.io.demos import DemosFileError, load_demos
 from prioctl.recorder import record
@@ -57,7 +57,7 @@ def test_mutated_files_load_or_raise_a_prioctl_error(
 ) -> None:
     # a read stuck in the HDF5 library on corrupt bytes (the crash test's child) is an
     # error after the stall timeout; the default's 30 s is for real reads of slow disks
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 2.0)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 2.0)
     buf = bytearray(small)
     kind = data.draw(st.sampled_from(["bytes", "truncate", "zero-block"]))
     if kind == "bytes":
@@ -132,13 +132,13 @@ def test_a_file_hdf5_gets_stuck_on_is_an_error_also_with_other_threads(
     the check now runs in a new Python process: one error after the stall timeout."""
     import threading
 
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 2.0)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 2.0)
     path = Path(__file__).parent / "data" / "demos_stuck_manifest.h5"
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
     try:
-        assert not layout_mod._can_fork()
+        assert not isolation_mod._can_fork()
         t0 = time.perf_counter()
         with pytest.raises(DemosFileError, match=r"/integrity/\w+: reading it made no progress"):
             load_demos(path)

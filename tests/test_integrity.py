@@ -28,6 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import prioctl.io.isolation as isolation_mod
 import prioctl.io.layout as layout_mod
 from prioctl.errors import PrioctlError
 from prioctl.io.demos import DemosFileError, load_demos
@@ -463,7 +464,7 @@ def _dataset_reads(monkeypatch: pytest.MonkeyPatch, name: str, action: Any) -> N
 
 @pytest.fixture
 def _fork_now() -> None:
-    if not layout_mod._can_isolate():
+    if not isolation_mod._can_isolate():
         pytest.skip("the crash test needs fork (Linux, one Python thread)")
 
 
@@ -494,7 +495,7 @@ def test_a_crash_of_the_hdf5_library_is_an_error_not_the_end_of_this_process(
 def test_a_stuck_read_is_an_error_after_the_stall_timeout(
     files: dict[str, Path], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 0.5)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 0.5)
     _dataset_reads(monkeypatch, "/primitives/orient/u0", lambda: time.sleep(60))
     t0 = time.perf_counter()
     with pytest.raises(DemosFileError, match=r"/primitives/orient/u0: reading it made no progress"):
@@ -506,9 +507,9 @@ def test_without_fork_the_checks_run_in_this_process(
     files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls: list[int] = []
-    real = layout_mod._run_child
-    monkeypatch.setattr(layout_mod, "_run_child", lambda *a: calls.append(1) or real(*a))
-    if layout_mod._can_isolate():
+    real = isolation_mod._run_child
+    monkeypatch.setattr(isolation_mod, "_run_child", lambda *a: calls.append(1) or real(*a))
+    if isolation_mod._can_isolate():
         load_law(files["linear"])
         assert calls == [1]  # the default: one child
         load_law(files["linear"], isolate=False)
@@ -519,7 +520,7 @@ def test_without_fork_the_checks_run_in_this_process(
     try:  # another thread: forking is unsafe, the child is a new Python process
         name = "/levels/0_hit/scaler_scale"
         bad = _flip(files["linear"], *_stored(files["linear"], name), tmp_path / "t.h5")
-        assert not layout_mod._can_fork()
+        assert not isolation_mod._can_fork()
         with pytest.raises(LawFileError, match=rf"{name}: checksum mismatch"):
             load_law(bad)
         assert len(calls) == (2 if sys.platform.startswith("linux") else 0)
@@ -584,7 +585,7 @@ def test_fuzz_load_law_gives_the_law_or_one_line_prioctl_error(
 ) -> None:
     """Mutated valid files: the exact law (the damage missed every member) or one line of
     prioctl's; no other exception, no hang, this process never crashes (the crash test)."""
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 2.0)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 2.0)
     data, law = reference
     path = tmp_path / "mutant.h5"
     path.write_bytes(_mutate(data, mutation))

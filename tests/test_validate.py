@@ -22,6 +22,7 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import prioctl.io.isolation as isolation_mod
 import prioctl.io.layout as layout_mod
 from prioctl.errors import PrioctlError, UnknownNameError
 from prioctl.io.layout import (
@@ -532,7 +533,7 @@ def _fork_now() -> None:
     """Skip unless the validator can fork at the moment the test runs (not only when the
     module was collected): a test that crashes on purpose must never run in-process, which
     is what the validator does when other Python threads exist (a Dask client's, say)."""
-    if not layout_mod._can_isolate():
+    if not isolation_mod._can_isolate():
         pytest.skip("isolation needs fork (Linux, one Python thread)")
 
 
@@ -573,7 +574,7 @@ def test_stuck_read_is_an_issue_after_the_stall_timeout(
 ) -> None:
     import time
 
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 0.5)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 0.5)
     _attribute_reads(monkeypatch, "rcond", lambda: time.sleep(60))
     issue = only(validate_file(demos), "/teacher@rcond")
     assert issue.message.startswith("reading it made no progress for 0.5 s")
@@ -685,7 +686,7 @@ def test_damaged_files_give_issues_never_exceptions(
     valid_bytes: bytes, mutation: tuple[str, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # a read stuck in the HDF5 library on corrupt bytes is an issue after the stall timeout
-    monkeypatch.setattr(layout_mod, "_STALL_SECONDS", 1.0)
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 1.0)
     fd, name = tempfile.mkstemp(suffix=".h5")
     try:
         with os.fdopen(fd, "wb") as fh:

@@ -40,9 +40,9 @@ strings, stored with their global-heap references, are added up first
 
 **Crash test.**  The HDF5 library can crash (SIGSEGV) or loop on corrupt metadata, which no
 check in Python can rule out before HDF5 parses the file.  :func:`crash_test` therefore
-runs the whole read once in a child process: forked (Linux, no other Python threads:
-``prioctl.io.layout._can_fork``), or where other threads make a fork unsafe, a new Python
-process (``prioctl.io.layout.Spawn``, about 0.3 s more).  A crash or a stall of the child
+runs the whole read once in a child process (:mod:`prioctl.io.isolation`): forked (Linux,
+no other Python threads), or where other threads make a fork unsafe, a new Python process
+(about 0.3 s more).  A crash or a stall of the child
 is a one-line error naming the member being read, and only a file the child read to the
 end is read in this process.  The child dies with its parent (``PR_SET_PDEATHSIG``).
 ``load_law(..., isolate=False)`` and ``load_demos(..., isolate=False)`` skip it.
@@ -80,6 +80,7 @@ from typing import Any, NamedTuple, NoReturn
 import numpy as np
 
 from prioctl.errors import PrioctlError
+from prioctl.io import isolation
 from prioctl.io.contained import (
     BUDGET_ENV,
     MEMORY_BUDGET,
@@ -767,7 +768,7 @@ def verify_file(
 
     if isolate:
         crash_test(
-            check, where=p, error=error, advice=advice, spawn=("read_whole", {"path": str(p)}, None)
+            check, where=p, error=error, advice=advice, spawn=(_READ_WHOLE, {"path": str(p)}, None)
         )
     return check()
 
@@ -812,13 +813,11 @@ def crash_test_file(
     job = _whole_read(open_file, data)
     spawn: tuple[str, dict[str, str], bytes | None] | None = None
     if data is not None:
-        spawn = ("read_whole", {}, data)
+        spawn = (_READ_WHOLE, {}, data)
     elif path is not None:
-        spawn = ("read_whole", {"path": str(path)}, None)
-    from prioctl.io import layout
-
+        spawn = (_READ_WHOLE, {"path": str(path)}, None)
     key = None
-    if spawn is not None and not layout._can_fork():  # a new Python process: 0.3 s
+    if spawn is not None and not isolation._can_fork():  # a new Python process: 0.3 s
         key = _spawn_key(data, path)
         if key is not None and key in _SPAWN_CLEARED:
             return True  # these very bytes were read to the end by a child before
@@ -871,8 +870,12 @@ def _whole_read(open_file: Callable[[], Any], data: bytes | None) -> Callable[[]
     return job
 
 
+_READ_WHOLE = "prioctl.io.integrity:_spawned_read"
+"""The spawned crash test's job (:class:`prioctl.io.isolation.Spawn`)."""
+
+
 def _spawned_read(args: Any, data: bytes | None) -> Callable[[Any], object]:
-    """:func:`_whole_read` as a job of a spawned check (``prioctl.io.layout.Spawn``)."""
+    """:func:`_whole_read` as a job of a spawned check (``prioctl.io.isolation.Spawn``)."""
     import io
 
     import h5py
@@ -920,23 +923,21 @@ def crash_test(
     """Run ``job`` (a whole read of a file) once in a child process, where that is possible.
 
     The child is forked; where this process has other threads (a fork is then unsafe), it
-    is a new Python process running the job ``spawn`` names (``(name, args, bytes)``, see
-    ``prioctl.io.layout.Spawn``), or, without ``spawn``, there is no child.  The child's
-    errors are dropped: the caller then reads the file in its own process and meets the
-    same errors itself.  What ``job`` returned (plain data, sent as JSON) is appended to
+    is a new Python process running the job ``spawn`` names (``(job, args, bytes)``, see
+    :class:`prioctl.io.isolation.Spawn`), or, without ``spawn``, there is no child.  The
+    child's errors are dropped: the caller then reads the file in its own process and meets
+    the same errors itself.  What ``job`` returned (plain data, sent as JSON) is appended to
     ``result`` when given.  A crash (a signal) or a stall of the child (no read announced
-    for ``prioctl.io.layout._STALL_SECONDS``) is ``error``, naming the member that was
+    for ``prioctl.io.isolation._STALL_SECONDS``) is ``error``, naming the member that was
     being read.
 
     Returns:
         Whether the job ran in a child (False: no child process is possible here).
     """
-    from prioctl.io import layout
-
-    how = layout.Spawn(*spawn) if spawn is not None else None
-    if not layout._can_isolate(how):
+    how = isolation.Spawn(*spawn) if spawn is not None else None
+    if not isolation._can_isolate(how):
         return False
-    finished, _, outcome, last, stop = layout._run_child(_child_job(job), {}, how)
+    finished, _, outcome, last, stop = isolation._run_child(_child_job(job), {}, how)
     if finished:
         if result is not None and outcome is not None:
             result.append(outcome)
@@ -946,11 +947,11 @@ def crash_test(
     path = last[1] if last is not None else "/"
     if stop.stalled:
         why = (
-            f"reading it made no progress for {layout._STALL_SECONDS:g} s (the HDF5 library "
+            f"reading it made no progress for {isolation._STALL_SECONDS:g} s (the HDF5 library "
             "is stuck on corrupt data)"
         )
     elif stop.signal is not None:
-        why = f"reading it crashed the HDF5 library ({layout._signal_name(stop.signal)})"
+        why = f"reading it crashed the HDF5 library ({isolation._signal_name(stop.signal)})"
     else:
         why = f"the process reading it stopped with status {stop.code}"
     raise error(f"{where}:{path}: {why}: the file is corrupted; {advice}")

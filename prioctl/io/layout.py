@@ -19,41 +19,36 @@ named groups (layout order), then the groups matching ``pattern_groups`` (in the
 name order).  Large datasets are read in blocks of at most ``1e6`` elements.
 
 The HDF5 library can crash (SIGSEGV) or loop on some corrupt bytes.  Where it can (Linux,
-no other Python threads), a check therefore runs in a forked child that announces each
-read to the parent: a crash, or no progress for ``_STALL_SECONDS``, becomes an issue at
-the path being read, and the check is rerun skipping that read, so the rest of the file
-is still checked.  ``isolate=False`` checks in this process.
+no other Python threads; else a new Python process), a check therefore runs in a child
+that announces each read to the parent (:mod:`prioctl.io.isolation`): a crash, or no
+progress for 30 s, becomes an issue at the path being read, and the check is rerun skipping
+that read, so the rest of the file is still checked.  ``isolate=False`` checks in this
+process.
 """
 
 from __future__ import annotations
 
 import contextlib
-import faulthandler
-import functools
-import gc
 import json
 import math
 import os
 import re
-import select
 import shlex
-import signal
-import sys
-import threading
-import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import Any, cast
 
 import h5py
 import numpy as np
 import numpy.typing as npt
 
 from prioctl.errors import PrioctlError, UnknownNameError
+from prioctl.io import isolation
 from prioctl.io.contained import READ_ERRORS
 from prioctl.io.integrity import Raw, declared_problem, raw_reader, vlen_problem
+from prioctl.io.isolation import Job, Sink, error_text, one_line, run_job
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -77,8 +72,6 @@ _FORMAT_NAME = re.compile(r"^(?P<kind>[A-Za-z0-9_.-]+)/(?P<version>[0-9]+)$")
 _BLOCK_ELEMENTS = 1_000_000
 #: Longest value quoted in a message.
 _MAX_QUOTE = 80
-#: An isolated check whose child sends nothing for this long is stuck in the HDF5 library.
-_STALL_SECONDS = 30.0
 #: Most reruns of an isolated check after crashes, each skipping one more crashing step.
 _MAX_RERUNS = 16
 
@@ -315,16 +308,6 @@ def layout_problems(layout: Mapping[str, Any]) -> list[str]:
 # --------------------------------------------------------------------------- messages
 
 
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
-
-
-def _error_text(exc: BaseException) -> str:
-    raw = exc.args[0] if isinstance(exc, KeyError) and len(exc.args) == 1 else exc
-    text = _one_line(raw) or type(exc).__name__
-    return text if len(text) <= 300 else text[:297] + "..."
-
-
 def _quote(value: object) -> str:
     if isinstance(value, bytes | np.bytes_):
         value = bytes(value).decode("utf-8", errors="replace")
@@ -337,7 +320,7 @@ def _quote(value: object) -> str:
         return str(int(value))
     if isinstance(value, np.floating | float):
         return _float(float(value))
-    return _one_line(repr(value))[:_MAX_QUOTE]
+    return one_line(repr(value))[:_MAX_QUOTE]
 
 
 def _float(x: float) -> str:
@@ -587,49 +570,10 @@ def _join(group_path: str, name: str) -> str:
     return group_path.rstrip("/") + "/" + name
 
 
-class _Sink:
-    """Where a check's issues go: a list, and in a forked child also the pipe to the parent.
-
-    Before each read that could crash or hang the HDF5 library on corrupt bytes, the check
-    announces a step (:meth:`step`); the parent reruns a crashed check with that step in
-    ``skip``, which turns it into an issue instead of a read.
-    """
-
-    def __init__(self, skip: Mapping[str, tuple[str, str]], fd: int | None = None) -> None:
-        self.issues: list[Issue] = []
-        self.skip = skip
-        self.skipped: set[str] = set()
-        self.fd = fd
-
-    def send(self, message: Mapping[str, object]) -> None:
-        """Write one JSON line to the parent (in a child only)."""
-        if self.fd is None:
-            return
-        data = (json.dumps(message) + "\n").encode()
-        while data:
-            data = data[os.write(self.fd, data) :]
-
-    def add(self, issue: Issue) -> None:
-        """Record an issue."""
-        self.issues.append(issue)
-        self.send({"issue": [issue.path, issue.message]})
-
-    def step(self, kind: str, path: str) -> bool:
-        """Announce a read of ``path``; ``False`` when it crashed before and is skipped."""
-        key = f"{kind} {path}"
-        if key in self.skip:
-            if key not in self.skipped:
-                self.skipped.add(key)
-                self.add(Issue(*self.skip[key]))
-            return False
-        self.send({"step": [key, path]})
-        return True
-
-
 class _Walker:
     """One validation pass over an open file or group."""
 
-    def __init__(self, root: Any, layout: Mapping[str, Any], sink: _Sink) -> None:
+    def __init__(self, root: Any, layout: Mapping[str, Any], sink: Sink) -> None:
         self.root = root
         self.layout = layout
         self.sink = sink
@@ -641,13 +585,13 @@ class _Walker:
             self.raw = raw_reader(root.file)
 
     def add(self, path: str, message: str) -> None:
-        self.sink.add(Issue(path, _one_line(message)))
+        self.sink.add(path, one_line(message))
 
     def step(self, kind: str, path: str) -> bool:
         return self.sink.step(kind, path)
 
     def unreadable(self, path: str, exc: BaseException) -> None:
-        self.add(path, f"cannot read: {_error_text(exc)}")
+        self.add(path, f"cannot read: {error_text(exc)}")
 
     # ---- members
 
@@ -946,7 +890,7 @@ class _Walker:
         try:
             names: list[str] | None = [str(n) for n in grp] if self.step("list", gpath) else None
         except READ_ERRORS as exc:
-            self.add(gpath, f"cannot list the members: {_error_text(exc)}")
+            self.add(gpath, f"cannot list the members: {error_text(exc)}")
             names = None
         if names is None:
             return
@@ -1011,44 +955,12 @@ class _Walker:
 # --------------------------------------------------------------------------- isolation
 
 
-def _can_fork() -> bool:
-    """Whether a check can run in a forked child (Linux, no other Python threads: a child
-    forked while another thread holds a lock, of malloc or of the HDF5 library, may wait
-    for it for ever)."""
-    linux = hasattr(os, "fork") and sys.platform.startswith("linux")
-    return linux and threading.active_count() == 1
-
-
-def _can_isolate(spawn: Spawn | None = None) -> bool:
-    """Whether a check can run in a child process: forked (:func:`_can_fork`), or, given
-    how to start it afresh (``spawn``), a new Python process (Linux, any threads)."""
-    if _can_fork():
-        return True
-    return spawn is not None and sys.platform.startswith("linux") and bool(sys.executable)
-
-
-class Spawn(NamedTuple):
-    """How to run a check in a new Python process, where forking is not safe (this process
-    has other threads): the name of a job in :data:`_SPAWN_JOBS`, its arguments (JSON) and
-    bytes sent on the child's standard input (a file given as bytes)."""
-
-    job: str
-    args: Mapping[str, object]
-    data: bytes | None = None
-
-
-def _signal_name(number: int) -> str:
-    try:
-        return signal.Signals(number).name
-    except ValueError:
-        return f"signal {number}"
-
-
 def _isolated(
-    job: Callable[[_Sink], object], isolate: bool, spawn: Spawn | None = None
+    job: Job, isolate: bool, spawn: isolation.Spawn | None = None
 ) -> tuple[list[Issue], object]:
-    """Run a check, in a forked child when possible, so that a crash or a hang of the HDF5
-    library on a corrupt file becomes an issue at the path being read.
+    """Run a check, in a child process when possible (:mod:`prioctl.io.isolation`), so
+    that a crash or a hang of the HDF5 library on a corrupt file becomes an issue at the
+    path being read.
 
     After a crash the check is run again, skipping the steps that crashed (each one an
     issue), at most :data:`_MAX_RERUNS` times.
@@ -1056,16 +968,17 @@ def _isolated(
     Returns:
         The issues and the job's result (``None`` when it did not finish).
     """
-    if not (isolate and _can_isolate(spawn)):
+    if not (isolate and isolation._can_isolate(spawn)):
         return _in_process(job)
     skip: dict[str, tuple[str, str]] = {}
     for _ in range(_MAX_RERUNS + 1):
-        finished, issues, result, last, stop = _run_child(job, skip, spawn)
+        finished, found, result, last, stop = isolation._run_child(job, skip, spawn)
+        issues = [Issue(*issue) for issue in found]
         if finished:
             return issues, result
         if not stop.started:
             return _in_process(job)
-        why = stop.text()
+        why = _stop_text(stop)
         key, path = last if last is not None else ("open /", "/")
         if key in skip:
             break
@@ -1076,316 +989,50 @@ def _isolated(
     return [*issues, Issue(path, why)], None
 
 
-def _in_process(job: Callable[[_Sink], object]) -> tuple[list[Issue], object]:
+def _in_process(job: Job) -> tuple[list[Issue], object]:
     """Run a check in this process (no child is possible)."""
-    sink = _Sink({})
-    try:
-        return sink.issues, job(sink)
-    except Exception as exc:  # as in a child: a damaged file never raises
-        sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
-        return sink.issues, None
+    sink = Sink({})
+    result = run_job(job, sink)  # as in a child: a damaged file never raises
+    return [Issue(*issue) for issue in sink.issues], result
 
 
-class _Stop(NamedTuple):
-    """How a forked check ended when it did not finish."""
-
-    stalled: bool
-    signal: int | None
-    code: int | None
-    started: bool = True  # False: no child could be started, nothing was read
-
-    def text(self) -> str:
-        if self.stalled:
-            return (
-                f"reading it made no progress for {_STALL_SECONDS:g} s (the HDF5 library is "
-                "stuck on corrupt data); skipped"
-            )
-        if self.signal is not None:
-            return (
-                f"reading it crashed the HDF5 library ({_signal_name(self.signal)}); "
-                "the file is corrupt here"
-            )
-        return f"the validating process stopped with status {self.code}"
-
-
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-@functools.cache
-def _prctl() -> Callable[..., int] | None:
-    """libc's ``prctl`` (Linux), looked up once in the parent; None where there is none."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        return cast("Callable[..., int]", libc.prctl)
-    except (ImportError, OSError, AttributeError):
-        return None
-
-
-def _die_with_parent(parent: int) -> None:
-    """In a forked child: be killed (SIGKILL) when the parent ends, however it ends
-    (``PR_SET_PDEATHSIG``; SIGKILL of the parent included), and end now if it already
-    has (it died between the fork and the ``prctl``: the child is the init's already)."""
-    prctl = _prctl()
-    if prctl is not None:
-        prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent:
-        os._exit(70)
-
-
-def _run_child(
-    job: Callable[[_Sink], object],
-    skip: Mapping[str, tuple[str, str]],
-    spawn: Spawn | None = None,
-) -> tuple[bool, list[Issue], object, tuple[str, str] | None, _Stop]:
-    """One run in a child: (finished, issues, result, last step announced, how it stopped).
-
-    The child is forked (:func:`_can_fork`), else started afresh from ``spawn``
-    (:func:`_spawned_main`).  It dies with this process, however that ends
-    (:func:`_die_with_parent`), and is reaped here on every path (finished, crashed,
-    stalled, interrupted)."""
-    parent = os.getpid()
-    _prctl()  # looked up before the fork: the child does nothing it need not
-    read_fd, write_fd = os.pipe()
-    proc = None
-    try:
-        if not _can_fork():
-            if spawn is None:
-                raise RuntimeError("a check in a child needs fork or a Spawn")
-            proc = _spawn(spawn, skip, parent, write_fd)
-            if proc is None:  # no Python to start: no child
-                return False, [], None, None, _Stop(False, None, None, started=False)
-            pid = proc.pid
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)  # "multi-threaded fork"
-                pid = os.fork()
-    except BaseException:
-        os.close(read_fd)
-        os.close(write_fd)
-        raise
-    if pid == 0:  # the child: never returns, never runs atexit handlers (HDF5's included)
-        code = 0
-        try:
-            _die_with_parent(parent)
-            _quiet_child()
-            os.close(read_fd)
-            sink = _Sink(skip, write_fd)
-            try:
-                outcome = job(sink)
-            except Exception as exc:
-                sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
-                outcome = None
-            sink.send({"result": outcome, "done": True})
-        except BaseException:
-            code = 70
-        finally:
-            os._exit(code)
-    os.close(write_fd)
-    issues: list[Issue] = []
-    result: object = None
-    last: tuple[str, str] | None = None
-    finished = stalled = False
-    buffer = b""
-    try:
-        while True:
-            ready, _, _ = select.select([read_fd], [], [], _STALL_SECONDS)
-            if not ready:
-                stalled = True
-                os.kill(pid, signal.SIGKILL)
-                break
-            chunk = os.read(read_fd, 1 << 16)
-            if not chunk:
-                break
-            buffer += chunk
-            *lines, buffer = buffer.split(b"\n")
-            for line in lines:
-                msg = json.loads(line)
-                if "step" in msg:
-                    last = (str(msg["step"][0]), str(msg["step"][1]))
-                if "issue" in msg:
-                    issues.append(Issue(str(msg["issue"][0]), str(msg["issue"][1])))
-                if msg.get("done"):
-                    finished, result = True, msg.get("result")
-    finally:
-        os.close(read_fd)
-        if not finished and not stalled:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        if proc is not None:
-            proc.wait()
-            status = _wait_status(proc.returncode)
-        else:
-            _, status = os.waitpid(pid, 0)
-    if stalled:
-        stop = _Stop(True, None, None)
-    elif os.WIFSIGNALED(status):
-        stop = _Stop(False, os.WTERMSIG(status), None)
-    else:
-        code = os.waitstatus_to_exitcode(status)
-        # a spawned check that could not start its job (an import failed) read nothing
-        started = not (proc is not None and code == _SPAWN_FAILED and last is None)
-        stop = _Stop(False, None, code, started=started)
-    return finished, issues, result, last, stop
-
-
-def _quiet_child() -> None:
-    """A child's setup: a crash is reported by the parent (no dump, no core file), and no
-    garbage collection (short-lived; in a forked child it would copy every page)."""
-    faulthandler.disable()
-    gc.disable()
-    import resource  # POSIX only, as are fork and prctl
-
-    with contextlib.suppress(OSError, ValueError):
-        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-
-
-def _wait_status(returncode: int) -> int:
-    """A ``waitpid`` status from a :class:`subprocess.Popen` return code."""
-    if returncode < 0:
-        return -returncode  # WIFSIGNALED, WTERMSIG = the signal
-    return (returncode & 0xFF) << 8
-
-
-_SPAWN_CODE = """\
-import ctypes, os, signal
-try:  # first of all: die with the parent (PR_SET_PDEATHSIG), before any import of weight
-    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)
-except (OSError, AttributeError):
-    pass
-if os.getppid() != int(os.environ["PRIOCTL_SPAWN_PARENT"]):
-    os._exit(70)
-try:
-    import json, sys
-    sys.path[:0] = json.loads(os.environ["PRIOCTL_SPAWN_PATH"])
-    from prioctl.io.layout import _spawned_main
-except BaseException:
-    os._exit(71)  # _SPAWN_FAILED: nothing was read
-_spawned_main()
-"""
-"""The spawned check's program: ``python -P -c`` (neither the working directory nor the
-script's folder on ``sys.path``: a ``numpy.py`` beside a downloaded file is never
-imported), this process's own ``sys.path`` in front."""
-
-_SPAWN_FAILED = 71
-"""Exit status of a spawned check that could not start its job (an import failed)."""
-
-
-def _spawn(spawn: Spawn, skip: Mapping[str, tuple[str, str]], parent: int, fd: int) -> Any:
-    """Start :func:`_spawned_main` in a new Python process that writes to ``fd``; None
-    when no process can be started (the caller then reads in this process).  A file given
-    as bytes goes to the child in an anonymous memory file (``memfd``), never through a
-    pipe the parent could block on."""
-    import subprocess
-
-    data_fd = None
-    try:
-        if spawn.data is not None:
-            data_fd = os.memfd_create("prioctl-check", os.MFD_CLOEXEC)
-            view = memoryview(spawn.data)
-            while view:
-                view = view[os.write(data_fd, view[: 1 << 24]) :]
-        spec = {
-            "job": spawn.job,
-            "args": dict(spawn.args),
-            "skip": {k: list(v) for k, v in skip.items()},
-            "fd": fd,
-            "data_fd": data_fd,
-        }
-        path = [str(Path(x).resolve()) for x in sys.path if x]
-        env = {
-            **os.environ,
-            "PRIOCTL_SPAWNED_CHECK": json.dumps(spec),
-            "PRIOCTL_SPAWN_PARENT": str(parent),
-            "PRIOCTL_SPAWN_PATH": json.dumps(path),
-        }
-        return subprocess.Popen(
-            [sys.executable, "-P", "-c", _SPAWN_CODE],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            pass_fds=(fd,) if data_fd is None else (fd, data_fd),
-            env=env,
-            close_fds=True,
+def _stop_text(stop: Any) -> str:
+    """Why a check in a child did not finish (``isolation._Stop``), as an issue says it."""
+    if stop.stalled:
+        return (
+            f"reading it made no progress for {isolation._STALL_SECONDS:g} s (the HDF5 "
+            "library is stuck on corrupt data); skipped"
         )
-    except (OSError, ValueError, subprocess.SubprocessError):
-        return None
-    finally:
-        if data_fd is not None:
-            os.close(data_fd)
+    if stop.signal is not None:
+        return (
+            f"reading it crashed the HDF5 library ({isolation._signal_name(stop.signal)}); "
+            "the file is corrupt here"
+        )
+    return f"the validating process stopped with status {stop.code}"
 
 
-def _spawned_main() -> None:
-    """The entry of a spawned check: run the job its spec names, as a forked child would
-    (the protocol of :class:`_Sink` on the inherited pipe), then leave at once."""
-    code = 0
-    try:
-        spec = json.loads(os.environ["PRIOCTL_SPAWNED_CHECK"])
-        _quiet_child()
-        data = None
-        if spec["data_fd"] is not None:
-            fd = int(spec["data_fd"])
-            os.lseek(fd, 0, os.SEEK_SET)
-            chunks = []
-            while chunk := os.read(fd, 1 << 24):
-                chunks.append(chunk)
-            data = b"".join(chunks)
-            os.close(fd)
-        skip = {str(k): (str(v[0]), str(v[1])) for k, v in spec["skip"].items()}
-        sink = _Sink(skip, int(spec["fd"]))
-        job = _SPAWN_JOBS[spec["job"]](spec["args"], data)
-    except BaseException:
-        os._exit(_SPAWN_FAILED)
-    try:
-        try:
-            outcome = job(sink)
-        except Exception as exc:
-            sink.add(Issue("/", f"internal error while validating: {_error_text(exc)}"))
-            outcome = None
-        sink.send({"result": outcome, "done": True})
-    except BaseException:
-        code = 70
-    finally:
-        os._exit(code)
-
-
-def _validate_file_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
+def _validate_file_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[Sink], object]:
     p, expect = Path(str(args["path"])), args.get("expect")
 
-    def job(sink: _Sink) -> None:
+    def job(sink: Sink) -> None:
         _with_file(p, sink, lambda h5: _check_open(h5, expect, sink))
 
     return job
 
 
-def _file_format_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
+def _file_format_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[Sink], object]:
     p = Path(str(args["path"]))
 
-    def job(sink: _Sink) -> str | None:
+    def job(sink: Sink) -> str | None:
         return cast("str | None", _with_file(p, sink, lambda h5: _read_format(h5, sink)[0]))
 
     return job
 
 
-def _read_whole_job(args: Mapping[str, Any], data: bytes | None) -> Callable[[_Sink], object]:
-    from prioctl.io import integrity
-
-    return integrity._spawned_read(args, data)
-
-
-_SPAWN_JOBS: dict[str, Callable[[Mapping[str, Any], bytes | None], Callable[[_Sink], object]]] = {
-    "validate_file": _validate_file_job,
-    "file_format": _file_format_job,
-    "read_whole": _read_whole_job,
-}
-"""The checks a spawned process can run, by name (see :class:`Spawn`)."""
-
-
 # --------------------------------------------------------------------------- public checks
 
 
-def _reach(h5: Any, sink: _Sink) -> bool:
+def _reach(h5: Any, sink: Sink) -> bool:
     """Add an issue for every object of ``h5`` that reaches outside the file
     (:func:`prioctl.io.contained.reach_problems`, from metadata alone); whether any did
     (then nothing of the file is read)."""
@@ -1393,11 +1040,11 @@ def _reach(h5: Any, sink: _Sink) -> bool:
 
     problems = reach_problems(h5, announce=lambda path: sink.step("reach", path))
     for problem in problems:
-        sink.add(Issue(problem.path, problem.message))
+        sink.add(problem.path, problem.message)
     return bool(problems)
 
 
-def _walk(h5: Any, layout: Mapping[str, Any], sink: _Sink, *, reach: bool = True) -> None:
+def _walk(h5: Any, layout: Mapping[str, Any], sink: Sink, *, reach: bool = True) -> None:
     if reach and _reach(h5, sink):
         return
     walker = _Walker(h5, layout, sink)
@@ -1451,7 +1098,7 @@ def require_valid(
 
 
 def _open_problem(path: Path, exc: OSError) -> str:
-    text = _one_line(exc)
+    text = one_line(exc)
     if isinstance(exc, FileNotFoundError):
         return f"no such file {str(path)!r}"
     if isinstance(exc, IsADirectoryError) or path.is_dir():
@@ -1472,10 +1119,10 @@ def _open_problem(path: Path, exc: OSError) -> str:
         if size == 0:
             return "empty file (0 bytes), not an HDF5 file"
         return "not an HDF5 file (no HDF5 signature)"
-    return f"cannot open as HDF5: {_error_text(exc)}"
+    return f"cannot open as HDF5: {error_text(exc)}"
 
 
-def _read_format(h5: Any, sink: _Sink) -> tuple[str | None, Issue | None]:
+def _read_format(h5: Any, sink: Sink) -> tuple[str | None, Issue | None]:
     path = f"/@{FORMAT_ATTRIBUTE}"
     if not sink.step("format", path):
         return None, None
@@ -1485,14 +1132,14 @@ def _read_format(h5: Any, sink: _Sink) -> tuple[str | None, Issue | None]:
             return None, Issue(path, msg)
         value = h5.attrs[FORMAT_ATTRIBUTE]
     except READ_ERRORS as exc:
-        return None, Issue(path, f"cannot read: {_error_text(exc)}")
+        return None, Issue(path, f"cannot read: {error_text(exc)}")
     if isinstance(value, str | bytes | np.str_ | np.bytes_):
         return _text(value), None
     got = _quote(value)
     return None, Issue(path, f"must be a string such as {SUPPORTED_FORMATS[0]!r}, got {got}")
 
 
-def _check_open(h5: Any, expect: str | None, sink: _Sink) -> None:
+def _check_open(h5: Any, expect: str | None, sink: Sink) -> None:
     path = f"/@{FORMAT_ATTRIBUTE}"
     expected = latest_format(expect) if expect else None
     value, problem = _read_format(h5, sink)
@@ -1501,7 +1148,7 @@ def _check_open(h5: Any, expect: str | None, sink: _Sink) -> None:
         other_kind = parsed[0] != expect.split("/")[0]
         other_version = "/" in expect and value != expect and value in SUPPORTED_FORMATS
         if other_kind or other_version:
-            sink.add(Issue(path, f"this is a {value} file, expected a {expect} file"))
+            sink.add(path, f"this is a {value} file, expected a {expect} file")
             return
     if _reach(h5, sink):
         return  # nothing of a file that reaches outside itself is read
@@ -1511,12 +1158,12 @@ def _check_open(h5: Any, expect: str | None, sink: _Sink) -> None:
     elif expected is not None and parsed is None:
         _walk(h5, load_layout(expected), sink, reach=False)  # reports the bad format itself
     elif problem is not None:
-        sink.add(problem)
+        sink.add(problem.path, problem.message)
     elif value is not None:
-        sink.add(Issue(path, _unsupported_format(value)))
+        sink.add(path, _unsupported_format(value))
 
 
-def _check_integrity(h5: Any, sink: _Sink) -> None:
+def _check_integrity(h5: Any, sink: Sink) -> None:
     """The issues of the file's checksum manifest (``prioctl.io.integrity``): digests that
     differ, members it does not list or lists but the file lacks, declared sizes the file
     cannot hold.  A file without a manifest (written before prioctl had one) has none."""
@@ -1534,10 +1181,10 @@ def _check_integrity(h5: Any, sink: _Sink) -> None:
         integrity._STEP = before
     for problem in problems:
         if problem.message:  # an empty one: a read skipped after a crash, reported there
-            sink.add(Issue(problem.path, problem.message))
+            sink.add(problem.path, problem.message)
 
 
-def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
+def _with_file(path: Path, sink: Sink, use: Callable[[Any], object]) -> object:
     """Open ``path`` read-only, ``use`` it and close it; failures are issues at ``/``."""
     if not sink.step("open", "/"):
         return None
@@ -1545,15 +1192,15 @@ def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
 
     odd = not_a_regular_file(path)
     if odd is not None and not path.is_dir():  # a folder: _open_problem says so
-        sink.add(Issue("/", odd.removeprefix(f"{path} is ")))
+        sink.add("/", odd.removeprefix(f"{path} is "))
         return None
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:
-        sink.add(Issue("/", _open_problem(path, exc)))
+        sink.add("/", _open_problem(path, exc))
         return None
     except READ_ERRORS as exc:
-        sink.add(Issue("/", f"cannot open as HDF5: {_error_text(exc)}"))
+        sink.add("/", f"cannot open as HDF5: {error_text(exc)}")
         return None
     try:
         return use(h5)
@@ -1562,7 +1209,7 @@ def _with_file(path: Path, sink: _Sink, use: Callable[[Any], object]) -> object:
             try:
                 h5.close()
             except READ_ERRORS as exc:
-                sink.add(Issue("/", f"cannot close: {_error_text(exc)}"))
+                sink.add("/", f"cannot close: {error_text(exc)}")
 
 
 def validate_file(
@@ -1590,8 +1237,8 @@ def validate_file(
     if expect is not None:
         latest_format(expect)
     args = {"path": str(Path(path)), "expect": expect}
-    job = _validate_file_job(args, None)
-    return _isolated(job, isolate, Spawn("validate_file", args))[0]
+    how = isolation.Spawn(f"{__name__}:_validate_file_job", args)
+    return _isolated(_validate_file_job(args, None), isolate, how)[0]
 
 
 def file_format(path: str | os.PathLike[str], *, isolate: bool = True) -> str | None:
@@ -1605,5 +1252,6 @@ def file_format(path: str | os.PathLike[str], *, isolate: bool = True) -> str | 
         The format name as stored (not necessarily a supported one).
     """
     args = {"path": str(Path(path))}
-    result = _isolated(_file_format_job(args, None), isolate, Spawn("file_format", args))[1]
+    how = isolation.Spawn(f"{__name__}:_file_format_job", args)
+    result = _isolated(_file_format_job(args, None), isolate, how)[1]
     return result if isinstance(result, str) else None
