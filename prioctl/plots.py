@@ -8,14 +8,38 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 if TYPE_CHECKING:
     from prioctl.sim.bouncing import EpisodeResult
-    from prioctl.study import Row
+
+
+class Cell(Protocol):
+    """What the figures read of one row at one level (a :class:`prioctl.study.Cell`)."""
+
+    @property
+    def hits(self) -> Sequence[int]: ...
+    @property
+    def mean(self) -> float: ...
+    @property
+    def ci95(self) -> tuple[float, float]: ...
+
+
+class Row(Protocol):
+    """What the figures read of a row of the study (a :class:`prioctl.study.Row`): the
+    study draws through this module, which therefore does not import it."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def model(self) -> str: ...
+    @property
+    def cells(self) -> Mapping[str, Cell]: ...
+    @property
+    def sweep(self) -> Mapping[float, Cell]: ...
 
 
 def require_matplotlib() -> None:
@@ -99,8 +123,7 @@ def plot_table(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
         )
     smoke = " — SMOKE RUN, not a result" if rep["smoke_run"] else ""
     fig.suptitle(f"Table I: prioritized laws against the single model{smoke}")
-    fig.savefig(path, format="png", dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_survival(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
@@ -126,8 +149,7 @@ def plot_survival(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(f"Survival of the episodes at {level} (censored at the cap {cap})")
     ax.legend(fontsize=7, loc="lower left")
-    fig.savefig(path, format="png", dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_ranks(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
@@ -170,8 +192,19 @@ def plot_ranks(rep: dict[str, Any], path: str | os.PathLike[str]) -> None:
         f"Friedman p {pooled['friedman']['p_value']:.2g}{smoke}",
         fontsize=9,
     )
+    _save(plt, fig, path)
+
+
+def _save(plt: Any, fig: Any, path: str | os.PathLike[str]) -> None:
     fig.savefig(path, format="png", dpi=100)
     plt.close(fig)
+
+
+def _title(ax: Any, title: str) -> None:
+    """A panel's title, and its legend when it has labelled lines."""
+    ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
 
 
 def _panels(plt: Any, rows: Sequence[Row]) -> tuple[Any, Any, list[str]]:
@@ -205,12 +238,9 @@ def plot_sweep(rows: Sequence[Row], level: str, path: str | os.PathLike[str]) ->
             )
         ax.set_xscale("log")
         ax.set_xlabel("λ")
-        ax.set_title(f"{model} rows at {level}")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+        _title(ax, f"{model} rows at {level}")
     axes[0].set_ylabel("hits")
-    fig.savefig(path, format="png", dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathLike[str]) -> None:
@@ -250,12 +280,9 @@ def plot_levels(rows: Sequence[Row], levels: Sequence[str], path: str | os.PathL
         )
         if extra:
             ax.axvline(len(ladder) - 0.25, color="0.7", lw=1)
-        ax.set_title(f"{model} rows and the oracle")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+        _title(ax, f"{model} rows and the oracle")
     axes[0].set_ylabel("hits")
-    fig.savefig(path, format="png", dpi=100)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_episode(
