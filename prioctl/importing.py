@@ -838,7 +838,7 @@ def import_log(
         sg_order=sg_order,
     )
     if jl.format in ("rosbag", "mcap"):
-        from prioctl.io.ros import DEFAULT_COMMAND_TOPIC, DEFAULT_TARGET_TOPIC
+        from prioctl.io.logs.ros import DEFAULT_COMMAND_TOPIC, DEFAULT_TARGET_TOPIC
 
         if jl.qdd is not None:
             rec.provenance["import_command_topic"] = command_topic or DEFAULT_COMMAND_TOPIC

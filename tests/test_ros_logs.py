@@ -1,4 +1,4 @@
-"""ROS bags and MCAP as joint-space logs (prioctl.io.ros): round trips, ROS 2 bag folders,
+"""ROS bags and MCAP as joint-space logs (prioctl.io.logs.ros): round trips, ROS 2 bag folders,
 joint order, topic and message errors, zero-order hold, truncated and damaged files."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
-from prioctl.io import ros
+from prioctl.io.logs import ros
 
 JS, CMD, TGT = "/joint_states", "/joint_commands", "/task_targets"
 JOINTS = tuple(f"j{k + 1}" for k in range(7))
