@@ -533,32 +533,32 @@ class _Values:
                 self._record("pattern", 1, index, value)
 
     def messages(self) -> list[str]:
-        """One message per violated constraint, naming the first bad element."""
+        """One message per violated constraint (:data:`_VALUE_MESSAGES`), naming the first
+        bad element."""
         spec = self.spec
+        const = _quote(spec["const"]) if "const" in spec else ""
+        valid = ", ".join(_quote(e) for e in spec.get("enum", ()))
         out: list[str] = []
         for key, (count, index, value, before) in self.found.items():
-            at, more, v = _at(index), _more(count), _quote(value)
-            if key == "finite":
-                out.append(f"not finite: {v}{at}{more}")
-            elif key == "minimum":
-                out.append(f"below the minimum {spec['minimum']}: {v}{at}{more}")
-            elif key == "maximum":
-                out.append(f"above the maximum {spec['maximum']}: {v}{at}{more}")
-            elif key == "exclusive_minimum":
-                lim = spec["exclusive_minimum"]
-                out.append(f"not above the exclusive minimum {lim}: {v}{at}{more}")
-            elif key == "const":
-                out.append(f"{v}{at} is not the constant {_quote(spec['const'])}{more}")
-            elif key == "enum":
-                valid = ", ".join(_quote(e) for e in spec["enum"])
-                out.append(f"{v}{at} is not one of {valid}{more}")
-            elif key == "pattern":
-                out.append(f"{v}{at} does not match the pattern {spec['pattern']}{more}")
-            elif key == "utf8":
-                out.append(f"not valid UTF-8{at}{more}")
-            elif key == "increasing":
-                out.append(f"not strictly increasing: {v}{at} follows {_quote(before)}{more}")
+            fields = {"v": _quote(value), "at": _at(index), "more": _more(count)}
+            fields.update(const=const, valid=valid, before=_quote(before))
+            out.append(_VALUE_MESSAGES[key].format(spec=spec, **fields))
         return out
+
+
+_VALUE_MESSAGES = {
+    "finite": "not finite: {v}{at}{more}",
+    "minimum": "below the minimum {spec[minimum]}: {v}{at}{more}",
+    "maximum": "above the maximum {spec[maximum]}: {v}{at}{more}",
+    "exclusive_minimum": "not above the exclusive minimum {spec[exclusive_minimum]}: {v}{at}{more}",
+    "const": "{v}{at} is not the constant {const}{more}",
+    "enum": "{v}{at} is not one of {valid}{more}",
+    "pattern": "{v}{at} does not match the pattern {spec[pattern]}{more}",
+    "utf8": "not valid UTF-8{at}{more}",
+    "increasing": "not strictly increasing: {v}{at} follows {before}{more}",
+}
+"""The message of each value constraint a dataset or attribute violates: ``v`` the first
+bad value, ``at`` its index, ``more`` how many more, ``spec`` the layout's member."""
 
 
 def _has_value_checks(spec: Mapping[str, Any]) -> bool:
@@ -693,10 +693,7 @@ class _Walker:
         if too_big is not None:
             self.add(path, too_big)
             return
-        want = spec.get("dtype", "")
-        problem = _dtype_problem(dt, want)
-        if problem:
-            self.add(path, problem)
+        want = self.dtype(path, dt, spec)
         self.shape(path, tuple(int(n) for n in shape), spec.get("shape", []), scope)
         try:
             value = np.asarray(grp.attrs[name])
@@ -711,6 +708,14 @@ class _Walker:
             text = _text(value[()])
             if text != self.format:
                 self.add(path, _unsupported_format(text, self.format))
+
+    def dtype(self, path: str, dt: np.dtype[Any], spec: Mapping[str, Any]) -> str:
+        """Check a member's dtype against its layout's; the dtype the layout names."""
+        want: str = spec.get("dtype", "")
+        problem = _dtype_problem(dt, want)
+        if problem:
+            self.add(path, problem)
+        return want
 
     def values(
         self,
@@ -756,10 +761,7 @@ class _Walker:
         except READ_ERRORS as exc:
             self.unreadable(path, exc)
             return
-        want = spec.get("dtype", "")
-        problem = _dtype_problem(dt, want)
-        if problem:
-            self.add(path, problem)
+        want = self.dtype(path, dt, spec)
         if shape is None:
             self.add(path, f"empty dataset (null dataspace), expected {_expected(spec)}")
         elif "shape" in spec:
