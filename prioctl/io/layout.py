@@ -593,6 +593,14 @@ class _Walker:
     def unreadable(self, path: str, exc: BaseException) -> None:
         self.add(path, f"cannot read: {error_text(exc)}")
 
+    def dtype(self, path: str, dt: np.dtype[Any], spec: Mapping[str, Any]) -> str:
+        """Check a member's dtype against its layout's; the dtype the layout names."""
+        want: str = spec.get("dtype", "")
+        problem = _dtype_problem(dt, want)
+        if problem:
+            self.add(path, problem)
+        return want
+
     # ---- members
 
     def member(self, grp: Any, name: str, path: str) -> tuple[str, Any]:
@@ -708,14 +716,6 @@ class _Walker:
             text = _text(value[()])
             if text != self.format:
                 self.add(path, _unsupported_format(text, self.format))
-
-    def dtype(self, path: str, dt: np.dtype[Any], spec: Mapping[str, Any]) -> str:
-        """Check a member's dtype against its layout's; the dtype the layout names."""
-        want: str = spec.get("dtype", "")
-        problem = _dtype_problem(dt, want)
-        if problem:
-            self.add(path, problem)
-        return want
 
     def values(
         self,
