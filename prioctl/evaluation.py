@@ -723,6 +723,21 @@ def episode_tasks(
     return pre, lvl, cap_v, tasks
 
 
+@contextmanager
+def executor_for(executor: Executor | None, jobs: int = 1) -> Iterator[Executor]:
+    """``executor`` when one is given, else one of this block's own: a
+    :class:`SerialExecutor` for ``jobs == 1``, else a :class:`ProcessExecutor` whose pool
+    is open for the whole block (its workers start once for every evaluation in it)."""
+    if executor is not None:
+        yield executor
+        return
+    if jobs == 1:
+        yield SerialExecutor()
+        return
+    with ProcessExecutor(jobs) as own:
+        yield own
+
+
 def evaluate(
     law: str | os.PathLike[str] | PrioritizedLaw | None = None,
     *,

@@ -398,13 +398,18 @@ def greedy_order(primitives: Sequence[str], score: Callable[[Order], float]) -> 
                 best_p, best_s = p, v
         prefix.append(best_p)
         remaining.remove(best_p)
-    current = tuple(prefix)
-    for _ in range(len(prims)):
+    return _swap_climb(tuple(prefix), lambda nb, cur: s(nb) > s(cur))
+
+
+def _swap_climb(current: Order, better: Callable[[Order, Order], bool]) -> Order:
+    """Adjacent-swap hill climbing: sweep the order, keeping a swap of neighbours whenever
+    ``better(swapped, current)``, until a sweep changes nothing (at most n sweeps)."""
+    for _ in range(len(current)):
         changed = False
-        for i in range(len(prims) - 1):
+        for i in range(len(current) - 1):
             nb = list(current)
             nb[i], nb[i + 1] = nb[i + 1], nb[i]
-            if s(tuple(nb)) > s(current):
+            if better(tuple(nb), current):
                 current, changed = tuple(nb), True
         if not changed:
             break
@@ -426,17 +431,7 @@ def greedy_race_order(primitives: Sequence[str], pick: Callable[[list[Order]], O
         won = pick(cands) if len(cands) > 1 else cands[0]
         prefix.append(won[len(prefix)])
         remaining.remove(won[len(prefix) - 1])
-    current = tuple(prefix)
-    for _ in range(len(primitives)):
-        changed = False
-        for i in range(len(primitives) - 1):
-            nb = list(current)
-            nb[i], nb[i + 1] = nb[i + 1], nb[i]
-            if pick([current, tuple(nb)]) != current:
-                current, changed = tuple(nb), True
-        if not changed:
-            break
-    return current
+    return _swap_climb(tuple(prefix), lambda nb, cur: pick([cur, nb]) != cur)
 
 
 def screened_orders(
@@ -581,20 +576,17 @@ def _soft(
     survivors: list[Order],
     pick: Order,
     k: int,
-    level: str,
     preset: Any,
-    executor: Any,
     bar: Any,
+    tuning: dict[str, Any],
+    on_episodes: dict[str, Any],
     *,
-    episodes: int,
     compare_episodes: int,
     ep_seed: int,
-    cap: int,
-    trials: int | None,
-    sampler: str,
-    seed: int,
 ) -> tuple[dict[str, Any], Any]:
-    """Tune a soft law over the race's best ``k`` orders, compare it with the pick."""
+    """Tune a soft law over the race's best ``k`` orders (``tuning``: episodes, trials,
+    sampler, seed), compare it with the pick; ``on_episodes``: the search's level, cap and
+    executor."""
     from prioctl.soft import DEFAULT_TRIALS, compare_soft, neighbours, tune_soft
 
     alive = set(survivors)
@@ -607,36 +599,37 @@ def _soft(
     assert len(laws) == len(chosen)  # every fitted order holds its law
     if bar is not None:
         bar.set_description("soft priorities")
-    tuning = tune_soft(
+    level, cap, ex = on_episodes["level"], on_episodes["cap"], on_episodes["executor"]
+    result = tune_soft(
         laws,
         level=level,
-        episodes=episodes,
+        episodes=tuning["episodes"],
         episode_seed=ep_seed + SOFT_TUNING_SEED,
         cap=cap,
-        trials=DEFAULT_TRIALS if trials is None else trials,
-        sampler=sampler,
-        seed=seed,
-        executor=executor,
+        trials=DEFAULT_TRIALS if tuning["trials"] is None else tuning["trials"],
+        sampler=tuning["sampler"],
+        seed=tuning["seed"],
+        executor=ex,
         progress=False,
     )
-    levels = neighbours(list(preset.evaluation.ladder), level)
+    fresh = ep_seed + SOFT_COMPARE_SEED
     cmp = compare_soft(
-        tuning.law,
+        result.law,
         laws[0],
-        levels=levels,
+        levels=neighbours(list(preset.evaluation.ladder), level),
         episodes=compare_episodes,
-        episode_seed=ep_seed + SOFT_COMPARE_SEED,
+        episode_seed=fresh,
         cap=cap,
-        executor=executor,
+        executor=ex,
     )
     info = {
-        **tuning.to_dict(),
+        **result.to_dict(),
         "compared_with": order_text(pick),
         "compare_episodes": compare_episodes,
-        "compare_episode_seed": ep_seed + SOFT_COMPARE_SEED,
+        "compare_episode_seed": fresh,
         "comparison": {lvl: c.to_dict() for lvl, c in cmp.items()},
     }
-    return info, tuning.law
+    return info, result.law
 
 
 def soft_lines(soft: Mapping[str, Any]) -> list[str]:
@@ -772,7 +765,7 @@ def search(
             are deterministic, so this is what playing it gives; the benchmarks replay a
             cached exhaustive evaluation so).  Taken episodes count as spent.
     """
-    from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.evaluation import evaluate, executor_for
     from prioctl.laws.fit import _check_order, _load
     from prioctl.laws.settings import FitSettings
 
@@ -844,12 +837,14 @@ def search(
             }.get(strategy)
             unit = "episode" if strategy in RACED else "order"
             bar = tqdm(total=total, desc=f"search {strategy}", unit=unit, file=sys.stderr)
-        own = None
-        if executor is None:
-            own = SerialExecutor() if jobs == 1 else ProcessExecutor(jobs)
-        ex: Any = executor or own
-        if isinstance(own, ProcessExecutor):
-            own.__enter__()
+        from contextlib import ExitStack
+
+        pool = ExitStack()  # one pool of workers for the whole search
+        ex: Any = pool.enter_context(executor_for(executor, jobs))
+        # every order's episodes: the same seed, level and cap (common random numbers)
+        on_episodes = {
+            "seed": ep_seed, "cap": cap_v, "level": lvl.name, "executor": ex, "progress": False
+        }  # fmt: skip
         try:
 
             def evaluated(order: Order) -> OrderScore:
@@ -860,15 +855,7 @@ def search(
                     if bar is not None:
                         bar.update(1)
                 if o.hits is None:
-                    res: Evaluation = evaluate(
-                        o.law,
-                        episodes=episodes,
-                        seed=ep_seed,
-                        cap=cap_v,
-                        level=lvl.name,
-                        executor=ex,
-                        progress=False,
-                    )
+                    res: Evaluation = evaluate(o.law, episodes=episodes, **on_episodes)
                     o.hits = list(res.hits)
                     o.task_error = res.task_error().get("mean", float("nan"))
                     if bar is not None:
@@ -893,14 +880,7 @@ def search(
                 if start + count > len(have):
                     first = len(have)
                     res: Evaluation = evaluate(
-                        o.law,
-                        episodes=start + count - first,
-                        first_episode=first,
-                        seed=ep_seed,
-                        cap=cap_v,
-                        level=lvl.name,
-                        executor=ex,
-                        progress=False,
+                        o.law, episodes=start + count - first, first_episode=first, **on_episodes
                     )
                     o.hits = have + list(res.hits)
                     e = res.task_error().get("mean", float("nan"))
@@ -941,23 +921,12 @@ def search(
                 _, survivors, pick = raced(exhaustive_orders(prims), race_budget)
                 if strategy == "soft":
                     assert survivors is not None and pick is not None
+                    tuning: dict[str, Any] = {"episodes": soft_episodes or episodes}
+                    tuning |= {"trials": trials, "sampler": sampler, "seed": cfg.seed}
                     soft = _soft(
-                        scores,
-                        survivors,
-                        pick,
-                        n_soft,
-                        lvl.name,
-                        pre,
-                        ex,
-                        bar,
-                        episodes=soft_episodes or episodes,
-                        compare_episodes=episodes,
-                        ep_seed=ep_seed,
-                        cap=cap_v,
-                        trials=trials,
-                        sampler=sampler,
-                        seed=cfg.seed,
-                    )
+                        scores, survivors, pick, n_soft, pre, bar, tuning, on_episodes,
+                        compare_episodes=episodes, ep_seed=ep_seed,
+                    )  # fmt: skip
             elif strategy == "greedy-race":
                 pick = greedy_race_order(
                     prims, lambda cands: raced(cands, episodes * len(cands))[2]
@@ -966,8 +935,7 @@ def search(
                 for order in screened_orders(prims, lambda o: fitted(o).held_out, k_top):
                     evaluated(order)
         finally:
-            if isinstance(own, ProcessExecutor):
-                own.__exit__(None, None, None)
+            pool.close()
             if bar is not None:
                 bar.close()
         n_levels = len(prims)

@@ -167,7 +167,7 @@ def tune_soft(
     """
     import optuna
 
-    from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.evaluation import evaluate, executor_for
     from prioctl.laws.law import blend_laws
 
     laws = list(laws)
@@ -202,10 +202,6 @@ def tune_soft(
     study.enqueue_trial({n: float(i == 0) for i, n in enumerate(names)})  # the best order
     if trials > 1:
         study.enqueue_trial(dict.fromkeys(names, 1.0))  # the uniform blend
-    own = None
-    if executor is None:
-        own = SerialExecutor() if jobs == 1 else ProcessExecutor(jobs)
-    ex: Any = executor or own
     show = sys.stderr.isatty() if progress is None else progress
     bar = None
     if show:
@@ -216,24 +212,16 @@ def tune_soft(
     spent = 0
     played: dict[str, Any] = {}  # the level and cap the episodes were played at
 
-    def objective(trial: Any) -> float:
+    def objective(trial: Any, ex: Any) -> float:
         nonlocal spent
         w = weights_of([trial.suggest_float(n, 0.0, 1.0) for n in names])
         law = blend_laws(laws, w)
         hits: list[int] = []
         pruned = False
+        on = {"seed": episode_seed, "cap": cap, "level": level, "executor": ex}
         while len(hits) < episodes:
             count = min(block, episodes - len(hits))
-            res = evaluate(
-                law,
-                episodes=count,
-                first_episode=len(hits),
-                seed=episode_seed,
-                cap=cap,
-                level=level,
-                executor=ex,
-                progress=False,
-            )
+            res = evaluate(law, episodes=count, first_episode=len(hits), progress=False, **on)
             played.setdefault("level", res.level)
             played.setdefault("cap", res.cap)
             for i, h in enumerate(res.hits):
@@ -251,13 +239,10 @@ def tune_soft(
             bar.set_postfix_str(f"best {best:.2f} hits")
         return mean
 
-    if isinstance(own, ProcessExecutor):
-        own.__enter__()
     try:
-        study.optimize(objective, n_trials=trials)
+        with executor_for(executor, jobs) as ex:
+            study.optimize(lambda trial: objective(trial, ex), n_trials=trials)
     finally:
-        if isinstance(own, ProcessExecutor):
-            own.__exit__(None, None, None)
         if bar is not None:
             bar.close()
     complete = [i for i, (_, _, p) in enumerate(record) if not p]
@@ -313,18 +298,12 @@ def compare_soft(
     """The soft law against a strict one at each of ``levels`` on the same fresh episodes:
     level → :func:`prioctl.stats.paired` (soft − strict per episode, its 95 % interval and
     the sign-flip test)."""
-    from prioctl.evaluation import ProcessExecutor, SerialExecutor, evaluate
+    from prioctl.evaluation import evaluate, executor_for
     from prioctl.stats import paired
 
     _positive_int("episodes", episodes, "compare_soft")
-    own = None
-    if executor is None:
-        own = SerialExecutor() if jobs == 1 else ProcessExecutor(jobs)
-    ex: Any = executor or own
-    if isinstance(own, ProcessExecutor):
-        own.__enter__()
     out = {}
-    try:
+    with executor_for(executor, jobs) as ex:
         for lvl in levels:
             kw: dict[str, Any] = {
                 "episodes": episodes,
@@ -337,9 +316,6 @@ def compare_soft(
             a = evaluate(soft, **kw)
             b = evaluate(strict, **kw)
             out[lvl] = paired(list(a.hits), list(b.hits), ("soft", ",".join(strict.order)))
-    finally:
-        if isinstance(own, ProcessExecutor):
-            own.__exit__(None, None, None)
     return out
 
 
