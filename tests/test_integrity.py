@@ -503,6 +503,24 @@ def test_a_stuck_read_is_an_error_after_the_stall_timeout(
     assert time.perf_counter() - t0 < 5.0
 
 
+@pytest.mark.usefixtures("_fork_now")
+def test_a_starved_read_is_waited_for_and_a_blocked_one_is_not(
+    files: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A child silent for a stall period while runnable and given almost no CPU (a loaded
+    machine) is not stuck: it is waited for, up to _STARVED_LIMIT periods.  A sleeping one
+    (the state of a blocked read) is stuck after one period, as before."""
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 0.4)
+    _dataset_reads(monkeypatch, "/primitives/orient/u0", lambda: time.sleep(1.5))
+    real = isolation_mod._cpu_seconds
+    monkeypatch.setattr(isolation_mod, "_cpu_seconds", lambda pid: ("R", 0.0))  # starved
+    load_demos(files["demos"])  # 1.5 s of silence, under 10 periods of 0.4 s: waited for
+    monkeypatch.setattr(isolation_mod, "_cpu_seconds", real)  # the child sleeps: state S
+    with pytest.raises(DemosFileError, match=r"/primitives/orient/u0: reading it made no progress"):
+        load_demos(files["demos"])
+    assert real(os.getpid()) is not None and real(os.getpid())[0] == "R"  # reads itself
+
+
 def test_without_fork_the_checks_run_in_this_process(
     files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -37,6 +37,37 @@ from typing import Any, NamedTuple, NoReturn, cast
 
 #: A child that sends nothing for this long is stuck in the HDF5 library [s].
 _STALL_SECONDS = 30.0
+#: ... unless it was runnable all along and got less than this share of a CPU in that time
+#: (starved by a loaded machine, not stuck: a looping HDF5 call runs on a CPU, a blocked
+#: one sleeps); then it is waited for, up to this many stall periods without a message.
+_STARVED_CPU_SHARE = 0.5
+_STARVED_LIMIT = 10
+
+
+def _cpu_seconds(pid: int) -> tuple[str, float] | None:
+    """The state letter and CPU time (user + system) [s] of process ``pid`` from
+    /proc/PID/stat (Linux); None where it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode("ascii", "replace")
+        fields = stat[stat.rindex(")") + 2 :].split()  # after the command name
+        ticks = float(os.sysconf("SC_CLK_TCK"))
+        return fields[0], (int(fields[11]) + int(fields[12])) / ticks
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _starved(pid: int, cpu_before: float | None) -> tuple[bool, float | None]:
+    """Whether child ``pid``, silent for a stall period, is runnable but was given less
+    than :data:`_STARVED_CPU_SHARE` of a CPU in it (and its CPU time now)."""
+    now = _cpu_seconds(pid)
+    if now is None:
+        return False, None
+    state, cpu = now
+    if cpu_before is None or state != "R":
+        return False, cpu
+    return cpu - cpu_before < _STARVED_CPU_SHARE * _STALL_SECONDS, cpu
+
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -239,13 +270,22 @@ def _run_child(
     last: tuple[str, str] | None = None
     finished = stalled = False
     buffer = b""
+    cpu = None if (c := _cpu_seconds(pid)) is None else c[1]
+    waited = 0  # stall periods without a message
     try:
         while True:
             ready, _, _ = select.select([read_fd], [], [], _STALL_SECONDS)
             if not ready:
+                waited += 1
+                starved, cpu = _starved(pid, cpu)
+                if starved and waited < _STARVED_LIMIT:
+                    continue  # runnable, but the machine gave it no CPU: not stuck
                 stalled = True
                 os.kill(pid, signal.SIGKILL)
                 break
+            if waited:  # silent for a while, then a message: count from here
+                cpu = None if (c := _cpu_seconds(pid)) is None else c[1]
+            waited = 0
             chunk = os.read(read_fd, 1 << 16)
             if not chunk:
                 break
