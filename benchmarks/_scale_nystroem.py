@@ -1,4 +1,4 @@
-"""The Nyström part of ``bench_scale.py`` (issue 11): Nyström kernel levels against the
+"""The Nyström part of ``bench_scale.py``: Nyström kernel levels against the
 exact kernel law at n samples per level, a fit at 10⁵ samples per level, control()
 latency and the bouncing loop with a Nyström law.
 

@@ -1,4 +1,4 @@
-"""Latency of ``PrioritizedLaw.control`` for one state (issue 4's benchmark).
+"""Latency of ``PrioritizedLaw.control`` for one state.
 
 Measures median and p99 over many calls of a 3-level linear law and of a 3-level kernel
 law with 15 000 support points per level (``linear+rbf``; the latency depends on the

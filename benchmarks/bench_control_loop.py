@@ -1,4 +1,4 @@
-"""Control cost against physics cost in the bouncing scene (issue 2's benchmark).
+"""Control cost against physics cost in the bouncing scene.
 
 Anchor: raw MuJoCo stepping of the same scene from the same state (robot at q0 with constant
 gravity-compensation torques, the ball dropped on the racket), measured in the same run.

@@ -1,4 +1,4 @@
-"""Fit speed of ``--lam auto`` (issue 22's benchmark): the λ search against a bare weighted
+"""Fit speed of ``--lam auto``: the λ search against a bare weighted
 ridge over the same grid and the same folds.
 
 On the default recording (``prioctl record``'s, made here unless ``--demos`` is given) and
@@ -17,7 +17,7 @@ machine load hit all alike:
   ΦᵀŴΦ + λI and ΦᵀŴÛ, ``numpy.linalg.solve``, and the composed law's held-out joint-space
   error, the score of the default rule; it picks λ from that score;
 - scratch (unless ``--no-reference``): the same fit with every level of every grid point
-  formed from scratch (``shared=False``, the code before issue 22).
+  formed from scratch (``shared=False``, as every fold was fitted before 2026-12-22).
 
 Prints the medians (and the load average), fit / anchor (of the medians and the median of
 the per-repeat ratios), scratch / fit, and whether the anchor's λ and error grid agree with
@@ -154,7 +154,7 @@ def run(demos: Path, order: str | None, repeats: int, *, reference: bool) -> Non
     print(f"anchor (bare NumPy weighted ridge, same grid and folds)  {med['anchor']:6.3f} s")
     print(f"fit (--lam auto on the prepared data)                     {med['fit']:6.3f} s")
     if reference:
-        print(f"from scratch (shared=False, as before issue 22)           {med['scratch']:6.3f} s")
+        print(f"from scratch (shared=False, every fold on its own)        {med['scratch']:6.3f} s")
     print(f"fit_law (file, kinematics, then the fit)                  {med['fit_law']:6.3f} s")
     ratio = med["fit"] / med["anchor"]
     paired = statistics.median(f / an for f, an in zip(times["fit"], times["anchor"], strict=True))

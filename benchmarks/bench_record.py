@@ -1,4 +1,4 @@
-"""Recording speed (issue 3's benchmark).
+"""Recording speed.
 
 Times the default recording (every primitive of the preset, the preset's 30 s each at
 500 Hz) pinned to one core, as simulated seconds per wall second, against the anchor: raw

@@ -1,4 +1,4 @@
-"""Evaluation at scale (issue 11's benchmark), ratios measured in one run.
+"""Evaluation at scale, ratios measured in one run.
 
 ``--part dask``: episodes per second of one evaluation (a linear law, the single model
 fitted on a short recording: it keeps the ball bouncing, so episodes run to the cap) played
@@ -155,7 +155,7 @@ def bench_dask(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def bench_nystroem(args: argparse.Namespace) -> dict[str, Any]:
-    """The Nyström part (issue 11 part 2): ``benchmarks/_scale_nystroem.py``."""
+    """The Nyström part: ``benchmarks/_scale_nystroem.py``."""
     sys.path.insert(0, str(Path(__file__).parent))
     from _scale_nystroem import bench_nystroem as run
 

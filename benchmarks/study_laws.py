@@ -1,5 +1,5 @@
-"""The study behind the defaults of issue 8: which feature scaling, which selection rule, which
-level of difficulty to compare laws at, and how the seven laws of Table I do there.
+"""The study behind the defaults: which feature scaling, which selection rule, which level
+of difficulty to compare laws at, and how the seven laws of Table I do there.
 
 Closed loop throughout: hits over seeded episodes (common random numbers: episode k of a
 level is the same for every row), with 95 % bootstrap intervals; the held-out task-space

@@ -41,7 +41,7 @@ TORQUE_LIMIT = (77.3, 160.6, 95.6, 29.4, 11.6, 11.6, 2.7)
 LINK_RADIUS = (0.08, 0.07, 0.05, 0.045, 0.04, 0.035, 0.03)
 MIN_INERTIA_LENGTH = 0.10  # a link shorter than this gets the inertia of a cylinder this long
 # --- racket -----------------------------------------------------------------------------
-RACKET_RADIUS = 0.075  # [m] (issue 2)
+RACKET_RADIUS = 0.075  # [m] (DESIGN.md §3)
 RACKET_HALF_THICKNESS = 0.005  # [m]
 RACKET_HANDLE = 0.02  # [m] flange -> racket centre along the tool axis
 

@@ -1,4 +1,4 @@
-"""Evaluation on a Dask cluster (issue 11): a LocalCluster of 2 worker processes plays the
+"""Evaluation on a Dask cluster: a LocalCluster of 2 worker processes plays the
 episodes of ``--jobs 1`` bit for bit, from the law's bytes (the file may be gone), and still
 does when a worker is killed mid-run; the CLI's ``--scheduler`` fails in one line without
 the extra and on an unreachable address."""

@@ -1,4 +1,4 @@
-"""Issue 8 on a default recording: every order fitted with the defaults does its tasks
+"""The defaults on a default recording: every order fitted with them does its tasks
 offline (held-out task-space error within 2.5× the single model's) and in closed loop (at
 least 90 % of the oracle's mean hits at ``calm``, cap 100, 10 episodes)."""
 

@@ -1,4 +1,4 @@
-"""Task-space diagnostics (issue 8): J_j u + J̇_j q̇ against every task's desired ẍ_j,
+"""Task-space diagnostics: J_j u + J̇_j q̇ against every task's desired ẍ_j,
 computed by hand from the Jacobians and compared with what ``fit`` stores and prints."""
 
 from __future__ import annotations

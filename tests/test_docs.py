@@ -1,4 +1,4 @@
-"""The documentation (issue 10): the file-format tables generated from the schemas agree
+"""The documentation: the file-format tables generated from the schemas agree
 with real files, the worked examples run and assert what their pages claim, and every page
 of the site is in its navigation."""
 

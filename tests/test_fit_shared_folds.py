@@ -1,4 +1,4 @@
-"""The held-out folds of ``lam="auto"`` share what no λ changes (issue 22).
+"""The held-out folds of ``lam="auto"`` share what no λ changes.
 
 Each fold's rows, scalers and scaled features are formed once for the whole λ (and α)
 grid, and a level with no level below it (the lowest of an order, the single model) solves

@@ -1,4 +1,4 @@
-"""A full disk is one line, and read-only inputs too (issue 24, items 2, 4 and 5).
+"""A full disk is one line, and read-only inputs too.
 
 Every writer on a small tmpfs (mounted here; root only): exit 1 with one line naming "no
 space left", no ``*.partial`` and no hidden folder left, nothing at the final path, and a

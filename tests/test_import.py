@@ -1,4 +1,4 @@
-"""``prioctl import`` / ``export`` (issue 12): a robot's logs into demonstrations and back.
+"""``prioctl import`` / ``export``: a robot's logs into demonstrations and back.
 
 Round trips through every format give the same law as the recording itself; torques give
 back the commanded accelerations through the dynamics; bad logs are refused in one line

@@ -1,7 +1,7 @@
-"""``prioctl import``'s unit and robot diagnoses (issue 24, item 6): a message says "degrees",
-"degrees per second" or "milliseconds" only when the other reading is implausible and that
-one fits; another robot's radians are called another robot's, with the first sample outside
-the preset's range and by how much.
+"""``prioctl import``'s unit and robot diagnoses: a message says "degrees", "degrees per
+second" or "milliseconds" only when the other reading is implausible and that one fits;
+another robot's radians are called another robot's, with the first sample outside the
+preset's range and by how much.
 
 Every log is written to a file and imported through :func:`import_log` (one through the CLI),
 so the readers, the joint mapping and the checks are the ones a user meets."""

@@ -1,4 +1,4 @@
-"""Integrity of prioctl's files (issue 13): the checksum manifest of every law and
+"""Integrity of prioctl's files: the checksum manifest of every law and
 demonstrations file, declared-size bombs, the crash test in a forked child, and the law
 module below the file layer.
 
@@ -198,7 +198,7 @@ def test_a_corrupted_demos_dataset_is_refused_naming_it(
     assert str(err.value).startswith(f"{bad}:{name}: ")
 
 
-def test_the_issue_reproduction_64_bytes_of_coefficients_flipped(
+def test_a_law_with_64_bytes_of_coefficients_flipped_is_refused(
     files: dict[str, Path], tmp_path: Path
 ) -> None:
     """Flipping 64 bytes in the middle of a law's coefficients used to load silently and

@@ -1,4 +1,4 @@
-"""Interrupts and concurrent writers (issue 13, item 5).
+"""Interrupts and concurrent writers.
 
 SIGINT or SIGTERM during a long command: exit 130 or 143, one line on stderr and no
 traceback, nothing under the output name, no temporary file left, no worker process left.

@@ -1,4 +1,4 @@
-"""The command guard (issue 13): a law knows the range of the commands it was fitted on,
+"""The command guard: a law knows the range of the commands it was fitted on,
 ``check_output`` refuses commands far outside it, and the evaluation ends an episode with
 reason ``law_out_of_range`` instead of sending such a command to the simulated robot."""
 

@@ -1,4 +1,4 @@
-"""Levels of difficulty of the evaluation (issue 8): seeded per-hit disturbances, latency,
+"""Levels of difficulty of the evaluation: seeded per-hit disturbances, latency,
 a mismatched robot; common random numbers; the impact model they go through; bad levels."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Worked example 3 (issue 10): a robot and task spaces of one's own through a preset.
+"""Worked example 3: a robot and task spaces of one's own through a preset.
 
 The planar 4-link arm of ``data/planar4.xml`` agrees between MuJoCo and Pinocchio and has
 the numbers ``data/README.md`` derives; the ``planar4`` preset is shipped, records and

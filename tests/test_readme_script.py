@@ -1,4 +1,4 @@
-"""Process pools from scripts (issue 13, item 6): the README's "From Python" block, saved
+"""Process pools from scripts: the README's "From Python" block, saved
 as a file and run with ``python``, works as written (no ``if __name__ == "__main__":``
 guard, though it evaluates and searches with ``jobs=2``)."""
 

@@ -1,4 +1,4 @@
-"""``prioctl reproduce`` (issue 9): the smoke run end to end, its files, the findings
+"""``prioctl reproduce``: the smoke run end to end, its files, the findings
 decided from numbers, the comparison rule, the same table for any number of jobs."""
 
 from __future__ import annotations

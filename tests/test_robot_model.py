@@ -148,8 +148,8 @@ def _wam_with_extra_sites() -> str:
 def test_site_rows_from_pinocchio_joint_data_are_its_frame_functions_to_the_bit(site: str) -> None:
     """The control loop's kernel (``Robot.site_joint_views`` + ``site_rows_from_joint``)
     reproduces Pinocchio's updateFramePlacement / getFrameVelocity / getFrameJacobian /
-    getFrameClassicalAcceleration: within 1e-12 (the agreement the issue asks for) and, with
-    this Pinocchio build, to the bit (what keeps recordings identical)."""
+    getFrameClassicalAcceleration: within 1e-12 and, with this Pinocchio build, to the bit
+    (what keeps recordings identical)."""
     from prioctl.tasks import COMPONENTS, TaskSpace, TaskStack
 
     robot = Robot(_wam_with_extra_sites(), site)

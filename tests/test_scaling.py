@@ -1,5 +1,5 @@
-"""Feature scaling from the union of every primitive's demonstrations (issue 8): a joint
-that one primitive's data barely move must not be blown up and then extrapolated on the
+"""Feature scaling from the union of every primitive's demonstrations: a joint that
+one primitive's data barely move must not be blown up and then extrapolated on the
 other primitives' states, where every level is evaluated too."""
 
 from __future__ import annotations

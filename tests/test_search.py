@@ -1,4 +1,4 @@
-"""Ordering search (issue 9): the level cache of Algorithm 1, the strategies on synthetic
+"""Ordering search: the level cache of Algorithm 1, the strategies on synthetic
 scores with a known best order, the CLI's bad input."""
 
 from __future__ import annotations

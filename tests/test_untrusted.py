@@ -1,4 +1,4 @@
-"""Untrusted files (issue 13): an embedded scene or robot MJCF that names a file outside
+"""Untrusted files: an embedded scene or robot MJCF that names a file outside
 the embedded set (an absolute path, ``..``, a mesh that was not embedded) is refused in
 one line before MuJoCo or Pinocchio opens anything; the test proves the target was not
 opened by making it a FIFO, which would block whoever opened it."""

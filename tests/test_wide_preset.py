@@ -1,4 +1,4 @@
-"""The ``bouncing_wide`` preset (issue 23, part 2): ball bouncing over a wide workspace.
+"""The ``bouncing_wide`` preset: ball bouncing over a wide workspace.
 
 What the preset claims in its comments, checked: it loads; its q₀ is face-up, well
 conditioned and inside the joint limits; every throw's landing point is reachable face-up;
