@@ -36,7 +36,12 @@ markdown_extensions:
       permalink: true
   - pymdownx.superfences
   - pymdownx.details
+  - pymdownx.snippets:
+      base_path: [!relative $config_dir]
+      check_paths: true
   - mkdocs-click
+watch:
+  - CHANGELOG.md
 exclude_docs: |
   examples/*.py
   hooks.py
@@ -63,6 +68,7 @@ nav:
   - Evaluation on a cluster: cluster.md
   - File formats: formats.md
   - Benchmarks: benchmarks.md
+  - Changelog: changelog.md
   - Reference:
       - CLI: cli.md
       - Python API: api.md

@@ -150,6 +150,84 @@ def test_every_page_is_in_the_nav_and_every_nav_entry_exists() -> None:
     assert pages == _nav_pages()
 
 
+def _snippets_config() -> dict[str, object]:
+    """mkdocs.yml's ``pymdownx.snippets`` options, with its base path resolved."""
+    text = (ROOT / "mkdocs.yml").read_text()
+    m = re.search(r"^  - pymdownx\.snippets:\n((?:      .*\n)+)", text, re.MULTILINE)
+    assert m, "mkdocs.yml does not enable pymdownx.snippets (docs/changelog.md needs it)"
+    opts = dict(re.findall(r"^\s+(\w+): (.+)$", m.group(1), re.MULTILINE))
+    assert opts == {"base_path": "[!relative $config_dir]", "check_paths": "true"}, opts
+    return {"base_path": [str(ROOT)], "check_paths": True}
+
+
+def test_the_changelog_page_is_changelog_md_whole() -> None:
+    """docs/changelog.md includes CHANGELOG.md and nothing else, so the two cannot drift;
+    with ``check_paths`` a missing file fails ``mkdocs build``."""
+    import markdown
+
+    config = {"pymdownx.snippets": _snippets_config()}
+
+    def html(text: str) -> str:
+        md = markdown.Markdown(extensions=["pymdownx.snippets"], extension_configs=config)
+        return md.convert(text)
+
+    page = (DOCS / "changelog.md").read_text(encoding="utf-8")
+    body = re.sub(r"<!--.*?-->", "", page, flags=re.DOTALL).strip()
+    assert body == '--8<-- "CHANGELOG.md"', body
+    changelog = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    assert html(body) == html(changelog)  # the page as mkdocs renders it, comment aside
+
+
+def test_the_changelog_is_in_keep_a_changelog_form() -> None:
+    """``## [Unreleased]`` first, then one section a day, newest first, each of the kinds
+    Keep a Changelog 1.1.0 names and none empty."""
+    text = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    assert text.startswith("# Changelog\n")
+    sections = re.split(r"^## ", text, flags=re.MULTILINE)[1:]
+    heads = [s.split("\n", 1)[0] for s in sections]
+    assert heads[0] == "[Unreleased]", heads
+    dates = heads[1:]
+    assert dates and all(re.fullmatch(r"\d{4}-\d{2}-\d{2}", d) for d in dates), dates
+    assert dates == sorted(set(dates), reverse=True), dates
+    kinds = {"Added", "Changed", "Deprecated", "Removed", "Fixed", "Security"}
+    for head, section in zip(heads, sections, strict=True):
+        parts = re.split(r"^### (.+)$", section, flags=re.MULTILINE)
+        assert len(parts) > 1, f"{head}: no ### Added/Changed/... subsection"
+        for kind, body in zip(parts[1::2], parts[2::2], strict=True):
+            assert kind in kinds, f"{head}: ### {kind}"
+            assert re.search(r"^- ", body, re.MULTILINE), f"{head}: ### {kind} is empty"
+
+
+USER_FACING = [
+    "README.md",
+    "CHANGELOG.md",
+    "mkdocs.yml",
+    "docs/**/*.md",
+    "docs/**/*.py",
+    "data/*",
+    "benchmarks/*.py",
+    "prioctl/**/*.py",
+    "cli/*.py",
+    "schemas/*.json",
+]
+
+
+def test_user_facing_text_cites_no_internal_issue_numbers() -> None:
+    """A reader of the docs, the help texts or the code has no tracker to look an issue
+    number up in: a text says what changed and when, and gives the figure."""
+    cited = re.compile(r"\bissues?\s+#?[0-9]+|\bissue-[0-9]+|\(#[0-9]+\)", re.IGNORECASE)
+    found = []
+    for pattern in USER_FACING:
+        for path in sorted(ROOT.glob(pattern)):
+            if not path.is_file() or path.suffix in {".h5", ".png", ".gif"}:
+                continue
+            text = path.read_text(encoding="utf-8", errors="replace")
+            for n, line in enumerate(text.splitlines(), 1):
+                if cited.search(line):
+                    found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_example_runs_and_holds_its_claims(name: str) -> None:
