@@ -31,7 +31,7 @@ import multiprocessing as mp
 import sys
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -311,8 +311,24 @@ def cell_cl(r: dict[str, Any]) -> str:
     return f"{cell(r)} · {r.get('closed_loop_task_error', float('nan')):.2f}"
 
 
+def table(head: Sequence[str], rows: Iterable[Sequence[str]], first: str = "law") -> list[str]:
+    """A Markdown table: the header ``first`` and ``head``, its rule, then a line a row (each
+    row its name, then its cells)."""
+    lines = ["| " + " | ".join([first, *head]) + " |"]
+    lines.append("| " + " | ".join("---" for _ in range(len(head) + 1)) + " |")
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def law_rows(cells: Callable[[str], Sequence[str]]) -> list[list[str]]:
+    """One row a law of Table I: its short name, then ``cells(row)``."""
+    return [[short(row), *cells(row)] for row in ROWS]
+
+
 def markdown(rep: dict[str, Any]) -> str:
     eps, cap, comp = rep["episodes"], rep["cap"], rep["comparison_level"]
+    levels = rep["levels"]
+    oracle = [cell(rep["oracle"][lv]) for lv in levels]
     lines = [
         "<!-- written by benchmarks/study_laws.py --report; do not edit by hand -->",
         f"Hits: mean over {eps} episodes (cap {cap}, seed {rep['seed']}) with a 95 % "
@@ -320,9 +336,7 @@ def markdown(rep: dict[str, Any]) -> str:
         "",
         "### The oracle at every level",
         "",
-        "| level | " + " | ".join(rep["levels"]) + " |",
-        "| --- | " + " | ".join("---" for _ in rep["levels"]) + " |",
-        "| oracle | " + " | ".join(cell(rep["oracle"][lv]) for lv in rep["levels"]) + " |",
+        *table(levels, [["oracle", *oracle]], first="level"),
         "",
         f"Comparison level (the hardest of the ladder where the oracle keeps ≥ 90 % of the cap): "
         f"**{comp}**.",
@@ -330,54 +344,60 @@ def markdown(rep: dict[str, Any]) -> str:
     ]
     for model in ("linear", "kernel"):
         lams = sorted({float(k.split(":")[2]) for k in rep["lam_grid"] if k.startswith(model)})
+
+        def grid(row: str, model: str = model, lams: list[float] = lams) -> list[str]:
+            rs = [rep["lam_grid"][f"{model}:{row}:{x:g}"] for x in lams]
+            return [f"{r['mean']:.1f} (task {r['task_error']:.2f})" for r in rs]
+
         lines += [
             f"### λ grid at calm, {model} laws (scaling {rep['scaling']})",
             "",
-            "| law | " + " | ".join(f"λ={x:g}" for x in lams) + " |",
-            "| --- | " + " | ".join("---" for _ in lams) + " |",
+            *table([f"λ={x:g}" for x in lams], law_rows(grid)),
+            "",
         ]
-        for row in ROWS:
-            cells = []
-            for x in lams:
-                r = rep["lam_grid"][f"{model}:{row}:{x:g}"]
-                cells.append(f"{r['mean']:.1f} (task {r['task_error']:.2f})")
-            lines.append(f"| {short(row)} | " + " | ".join(cells) + " |")
-        lines.append("")
     for model in ("linear", "kernel"):
+
+        def rules(row: str, model: str = model) -> list[str]:
+            rs = [rep["rules"][f"{model}:{rule}:{row}"] for rule in RULES]
+            return [f"{r['lam']:g}, {cell(r)}" for r in rs]
+
+        got = {
+            rule: [rep["rules"][f"{model}:{rule}:{row}"]["mean"] for row in ROWS] for rule in RULES
+        }
+        mean_row = [f"{np.mean(got[r]):.1f} ({min(got[r]):.1f})" for r in RULES]
         lines += [
             f"### Selection rules at {comp} ({model} laws, scaling {rep['scaling']}): "
             "λ each rule chooses",
             "",
-            "| law | " + " | ".join(f"{r}: λ, hits" for r in RULES) + " |",
-            "| --- | " + " | ".join("---" for _ in RULES) + " |",
+            *table(
+                [f"{r}: λ, hits" for r in RULES],
+                [*law_rows(rules), ["mean (min) over the 7 laws", *mean_row]],
+            ),
+            "",
         ]
-        for row in ROWS:
-            cells = []
-            for rule in RULES:
-                r = rep["rules"][f"{model}:{rule}:{row}"]
-                cells.append(f"{r['lam']:g}, {cell(r)}")
-            lines.append(f"| {short(row)} | " + " | ".join(cells) + " |")
-        got = {
-            rule: [rep["rules"][f"{model}:{rule}:{row}"]["mean"] for row in ROWS] for rule in RULES
-        }
-        lines.append(
-            "| mean (min) over the 7 laws | "
-            + " | ".join(f"{np.mean(got[r]):.1f} ({min(got[r]):.1f})" for r in RULES)
-            + " |"
-        )
-        lines.append("")
     ks = rep.get("kernel_single_grid")
     if ks:
         lines += [
             "### Held-out errors of the kernel single model over the λ grid",
             "",
-            "| λ | " + " | ".join(f"{x:g}" for x in ks["lam"]) + " |",
-            "| --- | " + " | ".join("---" for _ in ks["lam"]) + " |",
-            "| task | " + " | ".join(f"{x:.3f}" for x in ks["task"]) + " |",
-            "| joint | " + " | ".join(f"{x:.3f}" for x in ks["joint"]) + " |",
+            *table(
+                [f"{x:g}" for x in ks["lam"]],
+                [[name, *(f"{x:.3f}" for x in ks[name])] for name in ("task", "joint")],
+                first="λ",
+            ),
             "",
         ]
     for lv in (comp, rep["harder_level"]):
+
+        def scalings(row: str, lv: str = lv) -> list[str]:
+            rs = [rep["scalings"][f"{sc}:{row}:{lv}"] for sc in SCALINGS]
+            return [f"{cell_cl(r)} ({r['task_error']:.2f}, λ {r['lam']:g})" for r in rs]
+
+        sm = {
+            sc: np.mean([rep["scalings"][f"{sc}:{row}:{lv}"]["mean"] for row in ROWS])
+            for sc in SCALINGS
+        }
+        mean_row = [f"{sm[s_]:.1f}" for s_ in SCALINGS]
         lines += [
             "",
             f"### Feature scalings at {lv} (linear, λ by the default rule)",
@@ -385,37 +405,23 @@ def markdown(rep: dict[str, Any]) -> str:
             "Cells: hits [95 % interval] · closed-loop task-space error (held-out task-space "
             "error, λ).",
             "",
-            "| law | " + " | ".join(SCALINGS) + " |",
-            "| --- | " + " | ".join("---" for _ in SCALINGS) + " |",
+            *table(SCALINGS, [*law_rows(scalings), ["mean over the 7 laws", *mean_row]]),
         ]
-        for row in ROWS:
-            cells = []
-            for sc in SCALINGS:
-                r = rep["scalings"][f"{sc}:{row}:{lv}"]
-                cells.append(f"{cell_cl(r)} ({r['task_error']:.2f}, λ {r['lam']:g})")
-            lines.append(f"| {short(row)} | " + " | ".join(cells) + " |")
-        sm = {
-            sc: np.mean([rep["scalings"][f"{sc}:{row}:{lv}"]["mean"] for row in ROWS])
-            for sc in SCALINGS
-        }
-        lines.append(
-            "| mean over the 7 laws | " + " | ".join(f"{sm[s_]:.1f}" for s_ in SCALINGS) + " |"
-        )
     for model in ("linear", "kernel"):
+
+        def by_level(row: str, model: str = model) -> list[str]:
+            r0 = rep["by_level"][f"{model}:{row}:{levels[0]}"]
+            cells = [cell_cl(rep["by_level"][f"{model}:{row}:{lv}"]) for lv in levels]
+            return [f"{r0['task_error']:.3f}", *cells]
+
         lines += [
             "",
             f"### The default {model} laws at every level",
             "",
             "Cells: hits [95 % interval] · closed-loop task-space error of the commands.",
             "",
-            "| law | held-out task | " + " | ".join(rep["levels"]) + " |",
-            "| --- | --- | " + " | ".join("---" for _ in rep["levels"]) + " |",
-            "| oracle | 0 | " + " | ".join(cell(rep["oracle"][lv]) for lv in rep["levels"]) + " |",
+            *table(["held-out task", *levels], [["oracle", "0", *oracle], *law_rows(by_level)]),
         ]
-        for row in ROWS:
-            r0 = rep["by_level"][f"{model}:{row}:{rep['levels'][0]}"]
-            cells = [cell_cl(rep["by_level"][f"{model}:{row}:{lv}"]) for lv in rep["levels"]]
-            lines.append(f"| {short(row)} | {r0['task_error']:.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
