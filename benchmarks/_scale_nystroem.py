@@ -110,28 +110,18 @@ def _latency(law: Any, calls: int) -> np.ndarray:
 
 def _loop_speed(law_path: Path, episodes: int, cap: int) -> tuple[float, float, list[int]]:
     """Simulated seconds per wall second of the law's episodes on this core, and of raw
-    MuJoCo stepping of the same scene for the same simulated time."""
-    import mujoco
+    MuJoCo stepping of the same scene for the same simulated time (``bench_eval.py``'s
+    loop and anchor)."""
+    from bench_eval import _play, _raw
 
     from prioctl.evaluation import preset_for
     from prioctl.io.laws import load_law
     from prioctl.sim.bouncing import BouncingEpisode, LawController
 
-    preset = preset_for(law_path, None)
-    ep = BouncingEpisode(preset)
+    ep = BouncingEpisode(preset_for(law_path, None))
     ctrl = LawController(load_law(law_path), ep.stack)
-    sim_t = wall = 0.0
-    hits = []
-    for k in range(episodes):
-        t0 = time.perf_counter()
-        r = ep.run(ctrl, seed=0, episode=k, cap=cap)
-        wall += time.perf_counter() - t0
-        sim_t += r.duration
-        hits.append(r.hits)
-    ep.sim.reset(preset.q0, ball_pos=ep.strategy.target)
-    t0 = time.perf_counter()
-    mujoco.mj_step(ep.sim.model, ep.sim.data, round(sim_t / preset.physics_timestep))
-    raw = time.perf_counter() - t0
+    sim_t, wall, _, hits = _play(ep, ctrl, episodes, cap, fast=None)
+    raw, _ = _raw(ep, sim_t)
     return sim_t / wall, sim_t / raw, hits
 
 

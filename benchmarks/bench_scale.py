@@ -159,21 +159,8 @@ def bench_nystroem(args: argparse.Namespace) -> dict[str, Any]:
     sys.path.insert(0, str(Path(__file__).parent))
     from _scale_nystroem import bench_nystroem as run
 
-    ns = argparse.Namespace(
-        n=args.n,
-        components=args.components,
-        lam=args.lam,
-        folds=args.folds,
-        episodes=args.ny_episodes,
-        cap=args.ny_cap,
-        level=args.level,
-        jobs=args.jobs,
-        seed=args.seed,
-        calls=args.calls,
-        loop_episodes=args.loop_episodes,
-        big=args.big,
-    )
-    result: dict[str, Any] = run(ns)
+    ours = {k.removeprefix("ny_"): v for k, v in vars(args).items() if k.startswith("ny_")}
+    result: dict[str, Any] = run(argparse.Namespace(seed=args.seed, **ours))
     return result
 
 
@@ -186,17 +173,26 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="recording per primitive [s]")
     ap.add_argument("--seed", type=int, default=0, help="seed of the episodes")
     ny = ap.add_argument_group("nystroem")
-    ny.add_argument("--n", type=int, default=20000, help="samples per level, exact vs Nystroem")
-    ny.add_argument("--components", type=int, default=2000, help="Nystroem landmarks M")
-    ny.add_argument("--lam", type=float, default=10.0, help="lambda of both kernel laws")
-    ny.add_argument("--folds", type=int, default=2, help="held-out folds of both fits")
-    ny.add_argument("--ny-episodes", type=int, default=20, help="closed-loop episodes")
-    ny.add_argument("--ny-cap", type=int, default=30, help="hits per episode at most")
-    ny.add_argument("--level", default="harsh", help="level of the closed-loop episodes")
-    ny.add_argument("--jobs", type=int, default=2, help="worker processes of the evaluations")
-    ny.add_argument("--calls", type=int, default=20000, help="control() calls timed")
-    ny.add_argument("--loop-episodes", type=int, default=3, help="episodes of the loop speed")
-    ny.add_argument("--big", type=int, default=100000, help="samples per level of the big fit")
+
+    def nystroem(flag: str, name: str, **kw: Any) -> None:
+        """An option of the Nyström part, ``args.ny_<name>``: ``_scale_nystroem`` reads it as
+        ``name`` (``bench_nystroem`` passes every ``ny_`` option on, and ``--seed``)."""
+        metavar = flag.lstrip("-").replace("-", "_").upper()  # argparse's own, from the flag
+        ny.add_argument(flag, dest=f"ny_{name}", metavar=metavar, **kw)
+
+    nystroem("--n", "n", type=int, default=20000, help="samples per level, exact vs Nystroem")
+    nystroem("--components", "components", type=int, default=2000, help="Nystroem landmarks M")
+    nystroem("--lam", "lam", type=float, default=10.0, help="lambda of both kernel laws")
+    nystroem("--folds", "folds", type=int, default=2, help="held-out folds of both fits")
+    nystroem("--ny-episodes", "episodes", type=int, default=20, help="closed-loop episodes")
+    nystroem("--ny-cap", "cap", type=int, default=30, help="hits per episode at most")
+    nystroem("--level", "level", default="harsh", help="level of the closed-loop episodes")
+    nystroem("--jobs", "jobs", type=int, default=2, help="worker processes of the evaluations")
+    nystroem("--calls", "calls", type=int, default=20000, help="control() calls timed")
+    nystroem(
+        "--loop-episodes", "loop_episodes", type=int, default=3, help="episodes of the loop speed"
+    )
+    nystroem("--big", "big", type=int, default=100000, help="samples per level of the big fit")
     args = ap.parse_args()
     if args.part in ("dask", "all"):
         bench_dask(args)
