@@ -183,8 +183,9 @@ def bench_nystroem(args: Any) -> dict[str, Any]:
             lat_ny = _latency(ny, args.calls)
             lat_ex = _latency(exact, max(2000, args.calls // 10))
             # anchor: the arithmetic floor of the fused RBF path in bare NumPy, one product
-            # of the same shape, one exp and one product with the duals (float32)
-            rbf = ny._rbf
+            # of the same shape, one exp and one product with the duals, in the plan's dtype
+            # (float64: Nyström levels run in float64 unless a kernel_dtype is given)
+            [rbf] = ny._plans  # every Nyström level in one fused plan
             x = np.zeros(rbf.aug.shape[0], dtype=rbf.aug.dtype)
             aug, dual_t = rbf.aug, rbf.duals_t
 
