@@ -10,6 +10,7 @@ import hashlib
 import re
 import shutil
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -352,37 +353,30 @@ def _keep_rows(n: int):  # type: ignore[no-untyped-def]
     return edit
 
 
-def _degrees(lines: list[str], head: int) -> list[str]:
-    cols = lines[head].split(",")
-    qcols = {i for i, c in enumerate(cols) if c.startswith("q_")}
-    out = lines[: head + 1]
-    for line in lines[head + 1 :]:
-        cells = line.split(",")
-        out.append(
-            ",".join(repr(float(c) * 180 / np.pi) if i in qcols else c for i, c in enumerate(cells))
-        )
-    return out
+def _convert(columns: str, unit: Callable[[float], float]):  # type: ignore[no-untyped-def]
+    """Every sample of the columns whose names match the regular expression ``columns``, in
+    another unit."""
+
+    def edit(lines: list[str], head: int) -> list[str]:
+        cols = lines[head].split(",")
+        ks = {i for i, c in enumerate(cols) if re.fullmatch(columns, c)}
+        out = lines[: head + 1]
+        for line in lines[head + 1 :]:
+            cells = line.split(",")
+            out.append(
+                ",".join(repr(unit(float(c))) if i in ks else c for i, c in enumerate(cells))
+            )
+        return out
+
+    return edit
 
 
-def _velocity_degrees(lines: list[str], head: int) -> list[str]:
-    cols = lines[head].split(",")
-    vcols = {i for i, c in enumerate(cols) if c.startswith("qd_")}
-    out = lines[: head + 1]
-    for line in lines[head + 1 :]:
-        cells = line.split(",")
-        out.append(
-            ",".join(repr(float(c) * 180 / np.pi) if i in vcols else c for i, c in enumerate(cells))
-        )
-    return out
+def _to_degrees(x: float) -> float:
+    return x * 180 / np.pi
 
 
-def _time_in_ms(lines: list[str], head: int) -> list[str]:
-    out = lines[: head + 1]
-    for line in lines[head + 1 :]:
-        cells = line.split(",")
-        cells[0] = repr(float(cells[0]) * 1000)
-        out.append(",".join(cells))
-    return out
+def _to_ms(x: float) -> float:
+    return x * 1000
 
 
 BAD = {
@@ -396,9 +390,9 @@ BAD = {
     "text in a sample": (_set_cell(5, "tau_j1", "1.0e"), r"not a number", r"line \d+"),
     "joint the robot lacks": (_rename("q_j7", "q_wrist"), r"wrist", None),
     "too few samples": (_keep_rows(12), r"12 samples, fewer than the 20 a fit needs", None),
-    "degrees": (_degrees, r"degrees", r"line \d+"),
-    "velocities in degrees": (_velocity_degrees, r"qd_j\d.*degrees per second", None),
-    "time in milliseconds": (_time_in_ms, r"t must be in seconds", None),
+    "degrees": (_convert(r"q_.*", _to_degrees), r"degrees", r"line \d+"),
+    "velocities in degrees": (_convert(r"qd_.*", _to_degrees), r"qd_j\d.*degrees per second", None),
+    "time in milliseconds": (_convert("t", _to_ms), r"t must be in seconds", None),
 }
 
 
