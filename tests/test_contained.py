@@ -19,7 +19,7 @@ import sys
 import textwrap
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -97,38 +97,57 @@ def sources(default_single: Path, tmp_path_factory: pytest.TempPathFactory) -> d
     return {"law": default_single, "demos": demos}
 
 
+def _replace(
+    src: Path, path: Path, member: str, make: Callable[[h5py.File, np.ndarray], Any]
+) -> np.ndarray:
+    """A copy of ``src`` at ``path`` whose ``member`` is what ``make(file, value)`` puts in
+    its place (a dataset gets the member's attributes back), the manifest then recomputed
+    as add_checksums would: it agrees.  Returns the member's value."""
+    shutil.copyfile(src, path)
+    with h5py.File(path, "r+") as f:
+        value = np.ascontiguousarray(f[member][()])
+        attrs = dict(f[member].attrs)
+        del f[member]
+        ds = make(f, value)
+        if ds is not None:
+            for k, v in attrs.items():
+                ds.attrs[k] = v
+        integrity.write_manifest(f)
+    return value
+
+
+def _stored(**options: Any) -> Callable[[h5py.File, np.ndarray], Any]:
+    """For :func:`_replace`: the law's coefficients again, stored with h5py's dataset
+    ``options``."""
+    return lambda f, value: f.create_dataset(LAW_MEMBER, data=value, **options)
+
+
 def _attack(src: Path, member: str, kind: str, folder: Path) -> tuple[Path, _Fifo | None]:
     """A copy of ``src`` whose ``member`` reaches outside the file in the way ``kind``
     says, its manifest recomputed (it agrees); the FIFO, for the kinds that have one."""
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / f"{kind}.h5"
-    shutil.copyfile(src, out)
     outside = folder / f"{kind}.outside"
-    with h5py.File(out, "r+") as f:
-        value = np.ascontiguousarray(f[member][()])
-        attrs = dict(f[member].attrs)
-        del f[member]
+
+    def make(f: h5py.File, value: np.ndarray) -> Any:
         if kind.startswith("external-"):
             outside.write_bytes(value.tobytes())
-            ds = f.create_dataset(
+            return f.create_dataset(
                 member,
                 shape=value.shape,
                 dtype=value.dtype,
                 external=[(str(outside), 0, value.nbytes)],
             )
-        elif kind == "virtual-fifo":
+        if kind == "virtual-fifo":
             with h5py.File(outside, "w") as g:
                 g["x"] = value
             layout = h5py.VirtualLayout(shape=value.shape, dtype=value.dtype)
             layout[...] = h5py.VirtualSource(str(outside), "x", shape=value.shape)
-            ds = f.create_virtual_dataset(member, layout)
-        else:
-            f[member] = h5py.ExternalLink(str(outside), "/x")
-            ds = None
-        if ds is not None:
-            for k, v in attrs.items():
-                ds.attrs[k] = v
-        integrity.write_manifest(f)  # as add_checksums would: the manifest agrees
+            return f.create_virtual_dataset(member, layout)
+        f[member] = h5py.ExternalLink(str(outside), "/x")
+        return None  # a link has no attributes
+
+    _replace(src, out, member, make)
     fifo = None
     if kind.endswith("-fifo"):
         fifo = _Fifo(outside)
@@ -245,15 +264,7 @@ def test_a_filter_outside_the_allow_list_is_refused_in_one_line(
     sources: dict[str, Path], tmp_path: Path
 ) -> None:
     path = tmp_path / "so.h5"
-    shutil.copyfile(sources["law"], path)
-    with h5py.File(path, "r+") as f:
-        value = f[LAW_MEMBER][()]
-        attrs = dict(f[LAW_MEMBER].attrs)
-        del f[LAW_MEMBER]
-        ds = f.create_dataset(LAW_MEMBER, data=value, scaleoffset=10)
-        for k, v in attrs.items():
-            ds.attrs[k] = v
-        integrity.write_manifest(f)
+    _replace(sources["law"], path, LAW_MEMBER, _stored(scaleoffset=10))
     with pytest.raises(LawFileError) as info:
         load_law(path)
     message = _one_line(str(info.value))
@@ -267,15 +278,7 @@ def test_gzip_is_allowed_and_validate_agrees_with_the_loader(
     """A file compressed with an allowed filter loads, and validate calls it valid; a file
     whose chunks exceed the memory budget is refused by both."""
     path = tmp_path / "gz.h5"
-    shutil.copyfile(sources["law"], path)
-    with h5py.File(path, "r+") as f:
-        value = f[LAW_MEMBER][()]
-        attrs = dict(f[LAW_MEMBER].attrs)
-        del f[LAW_MEMBER]
-        ds = f.create_dataset(LAW_MEMBER, data=value, compression="gzip", shuffle=True)
-        for k, v in attrs.items():
-            ds.attrs[k] = v
-        integrity.write_manifest(f)
+    _replace(sources["law"], path, LAW_MEMBER, _stored(compression="gzip", shuffle=True))
     load_law(path)
     assert validate_file(path) == []
 
@@ -284,15 +287,11 @@ def test_chunks_beyond_the_memory_budget_are_refused_from_metadata(
     sources: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "chunks.h5"
-    shutil.copyfile(sources["law"], path)
-    with h5py.File(path, "r+") as f:
-        value = f[LAW_MEMBER][()]
-        attrs = dict(f[LAW_MEMBER].attrs)
-        del f[LAW_MEMBER]
-        ds = f.create_dataset(LAW_MEMBER, data=value, chunks=value.shape)
-        for k, v in attrs.items():
-            ds.attrs[k] = v
-        integrity.write_manifest(f)
+
+    def one_chunk(f: h5py.File, value: np.ndarray) -> Any:
+        return f.create_dataset(LAW_MEMBER, data=value, chunks=value.shape)
+
+    value = _replace(sources["law"], path, LAW_MEMBER, one_chunk)
     load_law(path)  # within the default budget: loads
     budget = value.nbytes // 2
     monkeypatch.setenv(integrity.BUDGET_ENV, str(budget))
