@@ -26,7 +26,6 @@ import h5py
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 import prioctl.io.layout as layout_mod
 from prioctl.errors import PrioctlError
@@ -36,6 +35,8 @@ from prioctl.io.laws import LawFileError, load_law
 from prioctl.io.layout import validate_file
 from prioctl.laws.fit import fit_law
 from prioctl.recorder import record
+from tests.mutations import mutate as _mutate
+from tests.mutations import mutations
 
 ROOT = Path(__file__).resolve().parents[1]
 LAW1 = ROOT / "tests" / "data" / "law1_linear.h5"  # written by prioctl 0.1: no checksums
@@ -536,32 +537,7 @@ class _Bytes(bytes):
         return f"<valid law/2 file, {len(self)} bytes>"
 
 
-_mutation = st.one_of(
-    st.tuples(
-        st.just("overwrite"),
-        st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), min_size=1, max_size=8),
-    ),
-    st.tuples(st.just("flip64"), st.floats(0, 1)),
-    st.tuples(st.just("truncate"), st.floats(0, 1)),
-    st.tuples(st.just("zero"), st.tuples(st.floats(0, 1), st.integers(1, 4096))),
-)
-
-
-def _mutate(data: bytes, mutation: tuple[str, Any]) -> bytes:
-    kind, arg = mutation
-    buf = bytearray(data)
-    if kind == "overwrite":
-        for where, byte in arg:
-            buf[min(int(where * len(buf)), len(buf) - 1)] = byte
-    elif kind == "flip64":
-        start = min(int(arg * len(buf)), len(buf) - 64)
-        buf[start : start + 64] = bytes(b ^ 0xFF for b in buf[start : start + 64])
-    elif kind == "truncate":
-        del buf[int(arg * len(buf)) :]
-    else:
-        start = int(arg[0] * len(buf))
-        buf[start : start + arg[1]] = bytes(len(buf[start : start + arg[1]]))
-    return bytes(buf)
+_mutation = mutations(flip64=True)
 
 
 @pytest.fixture(scope="module")

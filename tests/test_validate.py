@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 import prioctl.io.layout as layout_mod
 from prioctl.errors import PrioctlError, UnknownNameError
@@ -37,6 +36,8 @@ from prioctl.io.layout import (
     validate_file,
 )
 from prioctl_cli.files import validate as validate_cmd
+from tests.mutations import mutate as _mutate
+from tests.mutations import mutations
 
 NQ = 7
 STR = h5py.string_dtype()
@@ -650,28 +651,7 @@ def valid_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return _Bytes(write_demos(tmp_path_factory.mktemp("fuzz") / "valid.h5").read_bytes())
 
 
-_mutation = st.one_of(
-    st.tuples(
-        st.just("overwrite"),
-        st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), min_size=1, max_size=8),
-    ),
-    st.tuples(st.just("truncate"), st.floats(0, 1)),
-    st.tuples(st.just("zero"), st.tuples(st.floats(0, 1), st.integers(1, 4096))),
-)
-
-
-def _mutate(data: bytes, mutation: tuple[str, Any]) -> bytes:
-    kind, arg = mutation
-    buf = bytearray(data)
-    if kind == "overwrite":
-        for where, byte in arg:
-            buf[min(int(where * len(buf)), len(buf) - 1)] = byte
-    elif kind == "truncate":
-        del buf[int(arg * len(buf)) :]
-    else:
-        start = int(arg[0] * len(buf))
-        buf[start : start + arg[1]] = bytes(len(buf[start : start + arg[1]]))
-    return bytes(buf)
+_mutation = mutations()
 
 
 @settings(
