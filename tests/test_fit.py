@@ -4,8 +4,6 @@ the Woodbury identity, the consistency of the weighting, files, and bad input.""
 from __future__ import annotations
 
 import itertools
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from prioctl.recorder import record
 from prioctl.robot import Robot
 from prioctl_cli.main import cli
 from tests.synthetic import teacher_samples, write_synthetic_demos
+from tests.test_import_light import heavy_modules
 
 ORDER = "hit,move,orient"
 
@@ -279,14 +278,9 @@ def test_loading_and_running_a_law_needs_only_numpy_and_h5py(demos: Path, tmp_pa
         "import sys, numpy as np, prioctl; law = prioctl.load_law(sys.argv[1]); "
         "xdd = {'hit': [0.0], 'move': [0.0, 0.0], 'orient': [0.0, 0.0]}; "
         "u = law.control(law.q0, np.zeros(7), xdd); "
-        "assert u.shape == (7,); "
-        "heavy = [m for m in ('mujoco', 'pinocchio', 'click', 'sklearn', 'numba', 'scipy') "
-        "if m in sys.modules]; print(','.join(heavy))"
+        "assert u.shape == (7,)"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
-    )
-    assert res.stdout.strip() == ""
+    assert heavy_modules(code, str(path)) == ""
 
 
 def test_numerically_hard_data_warns_and_stays_stable(
