@@ -640,6 +640,14 @@ def soft_lines(soft: Mapping[str, Any]) -> list[str]:
         f"{soft['trials']} trials of {soft['episodes']} episodes, seed {soft['episode_seed']}): "
         f"weights {w}; {soft['mean_hits']:.2f} hits on the tuning episodes "
         f"(trial {soft['best_trial']}; {soft['episodes_spent']} episodes played by the trials)",
+        *(
+            [
+                "  no blend beat the best order alone on the tuning episodes (paired test, "
+                "Holm-corrected): the soft law is that order"
+            ]
+            if soft.get("guard") and soft["best_trial"] == 0
+            else []
+        ),
         f"soft − {soft['compared_with']} on {soft['compare_episodes']} fresh episodes "
         f"(seed {soft['compare_episode_seed']}), per level:",
     ]

@@ -24,6 +24,14 @@ trials differ by their weights only.  With ``prune`` (the default), optuna's
 worse than the best trial's on the same episodes by the signed-rank test (p < 0.1); its
 value is then its mean so far, and only trials that played every episode can be picked.
 
+**The pick.**  The best of 20 trials on the same 20 episodes is an optimistic estimate (a
+winner's curse): measured at ``extreme``, the blend with the most tuning hits scored 1.85
+hits fewer than the best order alone on fresh episodes.  So a blend is kept only where the
+tuning episodes say it beats the best order alone (trial 0) by the paired test
+(:func:`prioctl.stats.paired`, Holm-corrected over every complete trial's comparison with
+trial 0); the pick is the best of those, else trial 0, the best strict order itself
+(``guard=False``: the complete trial with the most hits).
+
 **Sampler.**  optuna's CMA-ES (``cmaes``, default) or TPE (``tpe``), seeded: the same seed
 and the same candidates give the same trials and the same weights.
 """
@@ -139,6 +147,7 @@ def tune_soft(
     sampler: str = "cmaes",
     seed: int = 0,
     prune: bool = True,
+    guard: bool = True,
     executor: Executor | None = None,
     jobs: int = 1,
     block: int = 5,
@@ -158,6 +167,8 @@ def tune_soft(
         sampler: ``cmaes`` or ``tpe`` (:data:`SAMPLERS`).
         seed: the sampler's seed.
         prune: stop losing trials early (:class:`~optuna.pruners.WilcoxonPruner`).
+        guard: keep a blend only where the episodes say it beats the best order alone
+            (module docstring); else the pick is the complete trial with the most hits.
         executor, jobs: where the episodes run (:func:`prioctl.evaluate`).
         block: episodes per evaluation call between two pruning checks.
         progress: a progress bar over the trials (default: when stderr is a terminal).
@@ -209,6 +220,7 @@ def tune_soft(
 
         bar = tqdm(total=trials, desc="soft priorities", unit="trial", file=sys.stderr)
     record: list[tuple[np.ndarray, float, bool]] = []
+    trial_hits: list[list[int]] = []
     spent = 0
     played: dict[str, Any] = {}  # the level and cap the episodes were played at
 
@@ -233,6 +245,7 @@ def tune_soft(
                 break
         mean = float(np.mean(hits))
         record.append((w, mean, pruned))
+        trial_hits.append(hits)
         if bar is not None:
             bar.update(1)
             best = max((m for _, m, p in record if not p), default=math.nan)
@@ -245,8 +258,7 @@ def tune_soft(
     finally:
         if bar is not None:
             bar.close()
-    complete = [i for i, (_, _, p) in enumerate(record) if not p]
-    best = max(complete, key=lambda i: (record[i][1], -i))  # trial 0 always completes
+    best, p_best = _pick(record, trial_hits, guard)
     tw = np.stack([w for w, _, _ in record])
     tm = np.asarray([m for _, m, _ in record])
     settings = {
@@ -258,6 +270,8 @@ def tune_soft(
         "sampler": sampler,
         "seed": seed,
         "prune": prune,
+        "guard": guard,
+        "p_against_best_order": p_best,
     }
     tuned = {
         **{key: settings[key] for key in ("level", "episodes", "episode_seed", "cap")},
@@ -282,6 +296,35 @@ def tune_soft(
         episodes_spent=spent,
         settings=settings,
     )
+
+
+def _pick(
+    record: Sequence[tuple[np.ndarray, float, bool]],
+    trial_hits: Sequence[Sequence[int]],
+    guard: bool,
+) -> tuple[int, float | None]:
+    """The trial picked, and its Holm-corrected p against trial 0 (None: trial 0, or no
+    guard).  Without the guard, the complete trial with the most mean hits.  With it, the
+    best of the complete trials that beat trial 0 (the best order alone) by the paired
+    test on the tuning episodes, Holm-corrected over every complete trial's comparison
+    with trial 0; trial 0 when none does."""
+    from prioctl.stats import ALPHA, holm, paired
+
+    complete = [i for i, (_, _, p) in enumerate(record) if not p]  # trial 0 completes
+    if not guard:
+        return max(complete, key=lambda i: (record[i][1], -i)), None
+    others = [i for i in complete if i != 0]
+    if not others:
+        return 0, None
+    tests = [paired(trial_hits[i], trial_hits[0]) for i in others]
+    adjusted = holm([t.p_value for t in tests])
+    beat = [
+        (i, q) for i, t, q in zip(others, tests, adjusted, strict=True) if q < ALPHA and t.diff > 0
+    ]
+    if not beat:
+        return 0, None
+    i, q = max(beat, key=lambda iq: (record[iq[0]][1], -iq[0]))
+    return i, float(q)
 
 
 def compare_soft(

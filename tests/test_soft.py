@@ -189,10 +189,35 @@ def test_the_tuning_is_seeded_same_seed_same_weights(strict, sampler: str) -> No
     assert np.allclose(a.trial_weights[1], 1 / 3)
     # the pick played every episode and scored at least the best order alone
     assert not a.pruned[a.best_trial]
-    assert a.mean_hits == max(m for m, p in zip(a.trial_mean_hits, a.pruned, strict=True) if not p)
     assert a.mean_hits >= a.trial_mean_hits[0]
+    free = _tune(strict, sampler=sampler, seed=3, guard=False)  # the trial with most hits
+    assert free.mean_hits == max(
+        m for m, p in zip(free.trial_mean_hits, free.pruned, strict=True) if not p
+    )
     assert a.law.blend is not None and np.array_equal(a.law.blend.weights, a.weights)
     assert a.law.blend.tuned["level"] == "harsh" and a.law.blend.tuned["cap"] == 4
+
+
+def test_the_guard_keeps_a_blend_only_where_it_beats_the_best_order_alone() -> None:
+    from prioctl.soft import _pick
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(5, 25, size=20)
+    w = np.ones(3) / 3
+
+    def rec(*hits):
+        return [(w, float(np.mean(h)), False) for h in hits], [list(h) for h in hits]
+
+    lucky = base + rng.choice([-3, 4], size=20)  # +0.5 in the mean, noise of ±3.5
+    better = base + 3  # 3 more hits on every episode
+    record, hits = rec(base, lucky, better)
+    assert _pick(record, hits, guard=True)[0] == 2  # separated, Holm over two comparisons
+    record, hits = rec(base, lucky)
+    assert _pick(record, hits, guard=True) == (0, None)  # not separated: the order alone
+    assert _pick(record, hits, guard=False)[0] == 1  # the most hits
+    record, hits = rec(base, base + 9)
+    record[1] = (w, record[1][1], True)  # pruned: never picked
+    assert _pick(record, hits, guard=True) == (0, None)
 
 
 def test_a_soft_law_with_one_order_plays_that_orders_episodes(strict) -> None:
