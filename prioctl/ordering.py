@@ -180,7 +180,8 @@ class SearchResult:
     """What a search found and what it spent.
 
     Attributes:
-        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race`` or ``greedy-race``.
+        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race``, ``greedy-race`` or
+            ``soft``.
         orders: every order fitted, in the order they were first scored (evaluated ones
             have hits).
         best: a race's pick (``pick``), else the evaluated order with the most mean hits
@@ -737,7 +738,7 @@ def search(
 
     Args:
         demos: a demonstrations file or an open :class:`~prioctl.io.demos.Demos`.
-        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race`` or ``greedy-race``
+        strategy: ``exhaustive``, ``greedy``, ``screened``, ``race``, ``greedy-race`` or ``soft``
             (module docstring).
         settings: the fit options of every law (:class:`~prioctl.laws.settings.FitSettings`;
             ``single`` must be False); keyword arguments override fields.
