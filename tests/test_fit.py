@@ -267,8 +267,8 @@ def test_robot_mismatch_at_control_time_and_future_versions(demos: Path, tmp_pat
         load_law(path, robot_sha256="0" * 64)
     load_law(path, robot_sha256="0" * 64, allow_robot_mismatch=True)
     with h5py.File(path, "r+") as f:
-        f.attrs["prioctl_format"] = "law/3"
-    with pytest.raises(LawFileError, match=r"'law/3' is newer"):
+        f.attrs["prioctl_format"] = "law/4"
+    with pytest.raises(LawFileError, match=r"'law/4' is newer"):
         load_law(path)
 
 
