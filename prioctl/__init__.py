@@ -20,36 +20,32 @@ from prioctl.errors import (
 )
 from prioctl.preset import Preset, load_preset
 
-_LAZY = {
-    # name: (module, attribute): imported on first use, so `import prioctl` stays light
-    "record": ("prioctl.recorder", "record"),
-    "import_log": ("prioctl.importing", "import_log"),
-    "export_demos": ("prioctl.importing", "export_demos"),
-    "read_log": ("prioctl.io.logs", "read_log"),
-    "JointLog": ("prioctl.io.logs", "JointLog"),
-    "load_demos": ("prioctl.io.demos", "load_demos"),
-    "Demos": ("prioctl.io.demos", "Demos"),
-    "validate_file": ("prioctl.io.layout", "validate_file"),
-    "fit_law": ("prioctl.laws.fit", "fit_law"),
-    "load_law": ("prioctl.io.laws", "load_law"),
-    "PrioritizedLaw": ("prioctl.laws.law", "PrioritizedLaw"),
-    "evaluate": ("prioctl.evaluation", "evaluate"),
-    "compare": ("prioctl.comparing", "compare"),
-    "DaskExecutor": ("prioctl.distributed", "DaskExecutor"),  # Dask itself: when used
-    "search": ("prioctl.ordering", "search"),
-    "SearchResult": ("prioctl.ordering", "SearchResult"),
-    "FitSettings": ("prioctl.laws.settings", "FitSettings"),
-    "render": ("prioctl.rendering", "render"),
-    "track": ("prioctl.tracking", "track"),
+_LAZY_FROM = {
+    # module: the names it gives, imported on first use, so `import prioctl` stays light
+    "prioctl.recorder": ("record",),
+    "prioctl.importing": ("import_log", "export_demos"),
+    "prioctl.io.logs": ("read_log", "JointLog"),
+    "prioctl.io.demos": ("load_demos", "Demos"),
+    "prioctl.io.layout": ("validate_file",),
+    "prioctl.laws.fit": ("fit_law",),
+    "prioctl.io.laws": ("load_law",),
+    "prioctl.laws.law": ("PrioritizedLaw",),
+    "prioctl.evaluation": ("evaluate",),
+    "prioctl.comparing": ("compare",),
+    "prioctl.distributed": ("DaskExecutor",),  # Dask itself: when used
+    "prioctl.ordering": ("search", "SearchResult"),
+    "prioctl.laws.settings": ("FitSettings",),
+    "prioctl.rendering": ("render",),
+    "prioctl.tracking": ("track",),
 }
+_LAZY = {name: module for module, names in _LAZY_FROM.items() for name in names}
 
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
 
-        module, attr = _LAZY[name]
-        value = getattr(importlib.import_module(module), attr)
+        value = getattr(importlib.import_module(_LAZY[name]), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'prioctl' has no attribute {name!r}")
