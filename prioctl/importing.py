@@ -253,6 +253,12 @@ def _check_units(log: JointLog, preset: Preset, robot: Robot, joints: Sequence[s
         i = int(rows[0])
         return i, int(np.flatnonzero(bad[i])[0])
 
+    def sample(i: int, k: int) -> str:  # "<file>: <where>: q_<joint> is"
+        return f"{log.path}: {log.where(i)}: {_column('q', names[k], log.joints[k])} is"
+
+    def outside(v: float, k: int) -> str:  # how v [rad] stands to joint k's range
+        return f"{_outside(v, lo[k], hi[k])} the joint's range [{lo[k]:g}, {hi[k]:g}] rad"
+
     out = first_out(q)
     if out is None:
         return
@@ -260,11 +266,7 @@ def _check_units(log: JointLog, preset: Preset, robot: Robot, joints: Sequence[s
     if not turns.size:  # plausible radians: another robot's (or another zero's)
         i, k = out
         v = float(q[i, k])
-        raise LogImportError(
-            f"{log.path}: {log.where(i)}: {_column('q', names[k], log.joints[k])} is {v:.4g} "
-            f"rad{_at(log, i)}, {_outside(v, lo[k], hi[k])} the joint's range "
-            f"[{lo[k]:g}, {hi[k]:g}] rad: {another}"
-        )
+        raise LogImportError(f"{sample(i, k)} {v:.4g} rad{_at(log, i)}, {outside(v, k)}: {another}")
     deg = np.deg2rad(q)
     out_deg = first_out(deg)
     i = int(turns[0])
@@ -272,19 +274,17 @@ def _check_units(log: JointLog, preset: Preset, robot: Robot, joints: Sequence[s
     v = float(q[i, k])
     if out_deg is None:
         raise LogImportError(
-            f"{log.path}: {log.where(i)}: {_column('q', names[k], log.joints[k])} is {v:g}"
-            f"{_at(log, i)}: as radians more than a turn (2π) from zero, beyond any revolute "
-            "joint's range, and every position of the log read as degrees fits the robot's "
+            f"{sample(i, k)} {v:g}{_at(log, i)}: as radians more than a turn (2π) from zero, "
+            "beyond any revolute joint's range, and every position of the log read as degrees "
+            "fits the robot's "
             "ranges: it looks like degrees; prioctl reads radians (convert with numpy.deg2rad)"
         )
     j, m = out_deg
     w = float(q[j, m])
     raise LogImportError(
-        f"{log.path}: {log.where(j)}: {_column('q', names[m], log.joints[m])} is {w:g}"
-        f"{_at(log, j)}; values beyond a turn (2π) in radians (q_{names[k]} is {v:g} at "
-        f"{log.where(i)}) look like degrees, but {w:g}° = {float(deg[j, m]):.4g} rad is "
-        f"{_outside(float(deg[j, m]), lo[m], hi[m])} the joint's range "
-        f"[{lo[m]:g}, {hi[m]:g}] rad too: {another}"
+        f"{sample(j, m)} {w:g}{_at(log, j)}; values beyond a turn (2π) in radians (q_{names[k]} "
+        f"is {v:g} at {log.where(i)}) look like degrees, but {w:g}° = {float(deg[j, m]):.4g} "
+        f"rad is {outside(float(deg[j, m]), m)} too: {another}"
     )
 
 
