@@ -365,25 +365,11 @@ def _fit_level(
     phi = np.concatenate(phis)
     uhat = np.concatenate(uhats)
     cost = np.concatenate(costs)
-    n, dim = phi.shape
-    if n <= dim:
-        where = "the union of all primitives" if len(parts) > 1 else f"primitive {name!r}"
-        raise FitError(
-            f"{where} has {n} samples, fewer than its {dim} features; record longer demonstrations"
-        )
+    n = _enough_samples(phi, parts, name)
     w, alpha_used, mean_cost = _sample_weights(cost, alpha, cfg, name)
-    sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
-    z = (phi - sc.mean) / sc.scale
-    if sc.whitening is not None:
-        z = z @ sc.whitening
+    sc, z = _scaled(phi, scaler)
     dims = tuple(problem.dims[n_] for n_ in inputs)
-    info: dict[str, Any] = {
-        "alpha_used": alpha_used,
-        "lam": lam,
-        "n_samples": n,
-        "mean_cost": mean_cost,
-        "effective_samples": float(w.sum() ** 2 / np.sum(w * w)),
-    }
+    info = _level_info(alpha_used, lam, n, mean_cost, float(w.sum() ** 2 / np.sum(w * w)))
     if cfg.model == "linear":
         from prioctl.laws.regression import WeightedRidge
 
@@ -394,11 +380,52 @@ def _fit_level(
             floor = 1e-12 * max(float(np.max(cost)), 1e-300)
             sw = 1.0 / np.maximum(cost, floor)
         est = WeightedRidge(lam=lam).fit(z, uhat, sample_weight=sw)
-        theta = np.asarray(est.coef_, dtype=np.float64).T.copy()  # (d, nv), for z
-        if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
-            theta = sc.whitening @ theta
+        theta = _linear_theta(sc, est.coef_)
         return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
     return _kernel_level(name, inputs, dims, sc, z, uhat, cost, w, len(lower), cfg, lam, info)
+
+
+def _enough_samples(phi: FloatArray, parts: list[PrimitiveData], name: str) -> int:
+    """The number of samples n of a level's features ``phi`` (n, d); refused unless n > d."""
+    n, dim = phi.shape
+    if n <= dim:
+        where = "the union of all primitives" if len(parts) > 1 else f"primitive {name!r}"
+        raise FitError(
+            f"{where} has {n} samples, fewer than its {dim} features; record longer demonstrations"
+        )
+    return int(n)
+
+
+def _scaled(phi: FloatArray, scaler: _Scaler | None) -> tuple[_Scaler, FloatArray]:
+    """The scaler of a level (``scaler``, else standardizing ``phi``) and ``phi`` scaled by
+    it (whitened where it whitens)."""
+    sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
+    z = (phi - sc.mean) / sc.scale
+    if sc.whitening is not None:
+        z = z @ sc.whitening
+    return sc, z
+
+
+def _level_info(
+    alpha_used: float, lam: float, n: int, mean_cost: float, effective: float
+) -> dict[str, Any]:
+    """A level's ``info``: what its weighted regression used and saw."""
+    return {
+        "alpha_used": alpha_used,
+        "lam": lam,
+        "n_samples": n,
+        "mean_cost": mean_cost,
+        "effective_samples": effective,
+    }
+
+
+def _linear_theta(sc: _Scaler, coef: Any) -> FloatArray:
+    """A linear level's θ (d, nv) from coefficients in ``WeightedRidge.coef_``'s layout,
+    fitted on the scaled features ``z`` of ``sc``."""
+    theta: FloatArray = np.asarray(coef, dtype=np.float64).T.copy()  # (d, nv), for z
+    if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
+        theta = sc.whitening @ theta
+    return theta
 
 
 def _kernel_level(
@@ -650,18 +677,8 @@ class _Shared:
         def make() -> _Design:
             idx = problem.index(inputs)
             phi = np.concatenate([d.V[:, idx] for d in parts])
-            n, dim = phi.shape
-            if n <= dim:
-                where = "the union of all primitives" if len(parts) > 1 else f"primitive {name!r}"
-                raise FitError(
-                    f"{where} has {n} samples, fewer than its {dim} features; "
-                    "record longer demonstrations"
-                )
-            scaler = self.scaler(problem, data, cfg, inputs, fold)
-            sc = _Scaler(*_standardizer(phi)) if scaler is None else scaler
-            z = (phi - sc.mean) / sc.scale
-            if sc.whitening is not None:
-                z = z @ sc.whitening
+            _enough_samples(phi, parts, name)
+            sc, z = _scaled(phi, self.scaler(problem, data, cfg, inputs, fold))
             target = np.concatenate([d.target for d in parts])
             metric = (
                 None
@@ -790,13 +807,7 @@ def _fit_level_shared(
         return from_scratch()
     n = des.z.shape[0]
     dims = tuple(problem.dims[n_] for n_ in inputs)
-    info: dict[str, Any] = {
-        "alpha_used": wt.alpha_used,
-        "lam": lam,
-        "n_samples": n,
-        "mean_cost": wt.mean_cost,
-        "effective_samples": wt.effective,
-    }
+    info = _level_info(wt.alpha_used, lam, n, wt.mean_cost, wt.effective)
     sc = des.sc
     if cfg.model != "linear":
         memo = (
@@ -815,9 +826,7 @@ def _fit_level_shared(
     )
     # the layout of WeightedRidge.coef_, as _fit_level reads it back
     coef = solved[:, 0].copy() if solved.shape[1] == 1 else np.ascontiguousarray(solved.T)
-    theta = np.asarray(coef, dtype=np.float64).T.copy()  # (d, nv), for z
-    if sc.whitening is not None:  # z θ = ((φ − μ)/σ) (R θ): stored for standardized φ
-        theta = sc.whitening @ theta
+    theta = _linear_theta(sc, coef)
     return Level(name, inputs, dims, sc.mean, sc.scale, theta=theta, info=info)
 
 
