@@ -10,6 +10,7 @@ from __future__ import annotations
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
+from prioctl import _lazy
 from prioctl.errors import (
     InvalidParameterError,
     ModelError,
@@ -42,13 +43,7 @@ _LAZY = {name: module for module, names in _LAZY_FROM.items() for name in names}
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'prioctl' has no attribute {name!r}")
+    return _lazy.attribute(__name__, globals(), _LAZY, name)
 
 
 def __dir__() -> list[str]:

@@ -8,8 +8,9 @@ lazily, so ``import prioctl.laws`` stays light (no scipy or scikit-learn until u
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from prioctl import _lazy
 
 _LAZY = {
     # name: module that defines it
@@ -36,11 +37,7 @@ _LAZY = {
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'prioctl.laws' has no attribute {name!r}")
+    return _lazy.attribute(__name__, globals(), _LAZY, name)
 
 
 def __dir__() -> list[str]:
