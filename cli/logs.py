@@ -110,9 +110,7 @@ def import_cmd(
     sg_window: int | None,
     sg_order: int,
     output: Path,
-    append: bool,
-    overwrite: bool,
-    force: bool,
+    write: options.DemosWrite,
     quiet: bool,
 ) -> None:
     """Import a robot's log of one primitive into a demonstrations file.
@@ -143,9 +141,7 @@ def import_cmd(
             segments=segments,
             sg_window=sg_window,
             sg_order=sg_order,
-            append=append,
-            overwrite=overwrite,
-            force=force,
+            **write,
         )
     if not quiet:
         click.echo(f"wrote {path} (primitive {primitive} from {log})")

@@ -16,9 +16,10 @@ The fit options are :func:`.fit.fit_options`; the Dask executor behind ``--sched
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypedDict, TypeVar, cast
 
 import click
 
@@ -259,7 +260,16 @@ def output(
     return click.option("-o", "--output", type=path, help=help, **given)
 
 
-demos_output = together(
+class DemosWrite(TypedDict):
+    """How to write a demonstrations file: ``--append``, ``--overwrite`` and ``--force``, as
+    the keyword arguments of :func:`prioctl.record` and :func:`prioctl.import_log`."""
+
+    append: bool
+    overwrite: bool
+    force: bool
+
+
+_demos_options = together(
     output("Demonstrations file to write (HDF5, demos/1)."),
     click.option(
         "--append",
@@ -273,7 +283,17 @@ demos_output = together(
     ),
     force(),
 )
-"""``-o``, ``--append``, ``--overwrite`` and ``--force`` of a demonstrations file."""
+
+
+def demos_output(f: FC) -> FC:
+    """``-o``, ``--append``, ``--overwrite`` and ``--force`` of a demonstrations file; the
+    command takes ``output`` and, for the three flags, ``write`` (a :class:`DemosWrite`)."""
+
+    @functools.wraps(f)
+    def command(*args: Any, append: bool, overwrite: bool, force: bool, **kwargs: Any) -> Any:
+        return f(*args, write=DemosWrite(append=append, overwrite=overwrite, force=force), **kwargs)
+
+    return cast(FC, _demos_options(command))
 
 
 def primitives(verb: str, source: str) -> Decorator:

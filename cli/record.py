@@ -40,9 +40,7 @@ def record(
     metric: str | None,
     seed: int,
     output: Path,
-    append: bool,
-    overwrite: bool,
-    force: bool,
+    write: options.DemosWrite,
     quiet: bool,
 ) -> None:
     """Record teacher demonstrations of each primitive (the paper's Sect. IV-C).
@@ -65,9 +63,7 @@ def record(
         noise=noise,
         metric=metric,
         seed=seed,
-        append=append,
-        overwrite=overwrite,
-        force=force,
+        **write,
         progress=None if not quiet else False,
     )
     if not quiet:
