@@ -60,8 +60,9 @@ from .scheduler import dask_executor
 @options.count(
     "--budget",
     "race, soft: most episodes the race plays, summed over the orders; at least the first "
-    "test's 5 episodes of every order.",
-    default_text="15 % of exhaustive's n! x --episodes",
+    "test's max(5, --block) episodes of every order.",
+    default_text="15 % of exhaustive's n! x --episodes, at least the first test and a block "
+    "more of every order",
     range_checked=False,
 )
 @options.count(

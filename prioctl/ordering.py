@@ -497,7 +497,7 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
         raise InvalidParameterError("block", "search", "an integer ≥ 1", block)
     if strategy not in ("race", "soft") and budget is not None:
         raise InvalidParameterError(
-            "budget", "search", "None (a budget is for --strategy race)", budget
+            "budget", "search", "None (a budget is for --strategy race or soft)", budget
         )
     if strategy not in RACED:
         return 0
@@ -514,8 +514,8 @@ def _race_budget(strategy: str, n: int, episodes: int, budget: int | None, block
         return 0
     orders = math.factorial(n)
     first = least * orders
-    if budget is None:  # a share of exhaustive's, but at least the first test
-        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), first)
+    if budget is None:  # a share of exhaustive's, but at least a test and a block more
+        return max(math.ceil(DEFAULT_BUDGET_SHARE * orders * episodes), first + block * orders)
     if isinstance(budget, bool) or not isinstance(budget, int):
         raise InvalidParameterError("budget", "search", "an integer", budget)
     if budget < first:

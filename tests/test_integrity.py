@@ -522,6 +522,25 @@ def test_a_starved_read_is_waited_for_and_a_blocked_one_is_not(
     assert real(os.getpid()) is not None and real(os.getpid())[0] == "R"  # reads itself
 
 
+@pytest.mark.usefixtures("_fork_now")
+def test_a_looping_read_is_stopped_after_one_stall_period(
+    files: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A child that runs on a CPU without a message (an HDF5 call in a loop) is stuck,
+    starved or not: it is stopped after one period, not waited for."""
+    monkeypatch.setattr(isolation_mod, "_STALL_SECONDS", 0.5)
+
+    def spin() -> None:
+        while True:
+            pass
+
+    _dataset_reads(monkeypatch, "/primitives/orient/u0", spin)
+    t0 = time.perf_counter()
+    with pytest.raises(DemosFileError, match=r"/primitives/orient/u0: reading it made no progress"):
+        load_demos(files["demos"])
+    assert time.perf_counter() - t0 < 0.5 * isolation_mod._STARVED_LIMIT
+
+
 def test_without_fork_the_checks_run_in_this_process(
     files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

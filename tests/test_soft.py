@@ -292,3 +292,33 @@ def test_search_soft_writes_the_soft_law_and_its_comparison(
     for c in soft["comparison"].values():
         assert c["episodes"] == 5 and c["a"] == "soft"
     assert "soft −" in res.output
+
+
+def test_a_law3_whose_levels_disagree_with_its_blend_is_one_line(strict, tmp_path: Path) -> None:
+    path = blend_laws(strict, [0.25, 0.25, 0.5]).save(tmp_path / "soft.h5")
+    with h5py.File(path, "r+") as f:
+        for key in f["levels"]:
+            f["levels"][key].attrs["component"] = np.int64(0)  # every level in order 0
+        integrity.write_manifest(f)
+    with pytest.raises(LawFileError, match="order 0 of the blend is hit,move,orient") as info:
+        load_law(path)
+    assert "\n" not in str(info.value) and f"{path}:/soft" in str(info.value)
+    path = blend_laws(strict, [0.25, 0.25, 0.5]).save(tmp_path / "soft2.h5")
+    with h5py.File(path, "r+") as f:
+        f["law"].attrs["order"] = ["hit", "move", "orient"]  # not the largest weight's
+        integrity.write_manifest(f)
+    with pytest.raises(LawFileError, match="not the blend's order of the largest weight"):
+        load_law(path)
+
+
+def test_a_blend_of_one_order_twice_keeps_every_level_apart(strict) -> None:
+    """Two laws of the same order (a linear and a kernel one, say) stay two components."""
+    soft = blend_laws([strict[0], strict[0]], [0.5, 0.5])
+    rng = np.random.default_rng(8)
+    Q, QD = rng.uniform(-1.5, 1.5, (10, 7)), rng.normal(size=(10, 7))
+    XDD = {n: rng.normal(size=(10, d)) for n, d in strict[0].primitives.items()}
+    offsets = soft.level_offsets(Q, QD, XDD)
+    assert len(offsets) == 6
+    total = soft.nullspace(Q, QD) + sum(offsets.values())
+    assert _rel(total, soft.control_batch(Q, QD, XDD)) <= 1e-12
+    assert "diagnostics" not in soft.meta or soft.meta["diagnostics"] is None  # law 0's own

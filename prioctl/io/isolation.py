@@ -40,8 +40,10 @@ _STALL_SECONDS = 30.0
 #: ... unless it was runnable all along and got less than this share of a CPU in that time
 #: (starved by a loaded machine, not stuck: a looping HDF5 call runs on a CPU, a blocked
 #: one sleeps); then it is waited for, up to this many stall periods without a message.
-_STARVED_CPU_SHARE = 0.5
-_STARVED_LIMIT = 10
+#: A benchmark at nice 19 beside four test runs got about 0.015 of a CPU; a looping child
+#: on 2 cores shared with a dozen busy processes still gets about 0.15.
+_STARVED_CPU_SHARE = 0.1
+_STARVED_LIMIT = 6
 
 
 def _cpu_seconds(pid: int) -> tuple[str, float] | None:
@@ -283,8 +285,7 @@ def _run_child(
                 stalled = True
                 os.kill(pid, signal.SIGKILL)
                 break
-            if waited:  # silent for a while, then a message: count from here
-                cpu = None if (c := _cpu_seconds(pid)) is None else c[1]
+            cpu = None if (c := _cpu_seconds(pid)) is None else c[1]  # count from here
             waited = 0
             chunk = os.read(read_fd, 1 << 16)
             if not chunk:

@@ -26,7 +26,13 @@ from prioctl.environment import KEYS as ENV_KEYS
 from prioctl.environment import environment
 from prioctl.errors import PrioctlError
 from prioctl.io import integrity
-from prioctl.laws.law import Level, NystroemMap, PrioritizedLaw, register_writer
+from prioctl.laws.law import (
+    BlendWeightsError,
+    Level,
+    NystroemMap,
+    PrioritizedLaw,
+    register_writer,
+)
 
 FORMAT = "law/2"
 SOFT_FORMAT = "law/3"
@@ -462,6 +468,8 @@ def _parse(
             command_range=command_range,
             blend=blend,
         )
+    except BlendWeightsError as exc:  # a blend that disagrees with the levels
+        raise LawFileError(f"{p}:/soft: {exc}; the file is damaged: retune the law") from None
     except PrioctlError:
         raise
     except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:

@@ -356,7 +356,9 @@ class PrioritizedLaw:
                 raise ShapeMismatchError(
                     "the blend's orders (one per weight)", w.shape[0], len(blend.orders)
                 )
-            self.blend = Blend(tuple(tuple(o) for o in blend.orders), w, comp, dict(blend.tuned))
+            orders = tuple(tuple(o) for o in blend.orders)
+            _check_blend(orders, w, comp, self.levels, self.order)
+            self.blend = Blend(orders, w, comp, dict(blend.tuned))
         self.set_command_margin(COMMAND_MARGIN)
         self._names = tuple(self.primitives)
         self._dims = tuple(self.primitives[n] for n in self._names)
@@ -567,7 +569,7 @@ class PrioritizedLaw:
             key = lev.name
             if self.blend is not None:  # w_k Δu_{k,n}, keyed by the order and the level
                 c = self.blend.component[k]
-                key = f"{','.join(self.blend.orders[c])}/{lev.name}"
+                key = f"{c}:{','.join(self.blend.orders[c])}/{lev.name}"
                 out[key] = self.blend.weights[c] * lev.offset_batch(phi)
             else:
                 out[key] = lev.offset_batch(phi)
@@ -667,6 +669,35 @@ class PrioritizedLaw:
         return f"PrioritizedLaw(order={','.join(self.order)!r}, {kind}, levels={len(self.levels)})"
 
 
+def _check_blend(
+    orders: tuple[tuple[str, ...], ...],
+    weights: FloatArray,
+    component: tuple[int, ...],
+    levels: Sequence[Level],
+    order: tuple[str, ...],
+) -> None:
+    """The blend agrees with the levels: each order's levels one after the other, named
+    as its primitives highest first, and the law's ``order`` the one of the largest
+    weight; else a :class:`BlendWeightsError` saying what disagrees."""
+    if list(component) != sorted(component):
+        raise BlendWeightsError(
+            "the blend's levels are not grouped by order (their components must not decrease)"
+        )
+    for k, o in enumerate(orders):
+        names = [lev.name for lev, c in zip(levels, component, strict=True) if c == k]
+        if names != list(o):
+            raise BlendWeightsError(
+                f"order {k} of the blend is {','.join(o)} but its levels are "
+                f"{','.join(names) or 'none'}"
+            )
+    top = orders[int(np.argmax(weights))]
+    if tuple(order) != top:
+        raise BlendWeightsError(
+            f"the law's order {','.join(order)} is not the blend's order of the largest "
+            f"weight, {','.join(top)}"
+        )
+
+
 def blend_laws(
     laws: Sequence[PrioritizedLaw],
     weights: Any,
@@ -716,6 +747,8 @@ def blend_laws(
     top = int(np.argmax(w))
     meta = dict(first.meta)
     meta["soft"] = True
+    for key in ("diagnostics", "selection"):  # law 0's own, not the blend's
+        meta.pop(key, None)
     return PrioritizedLaw(
         order=laws[top].order,
         primitives=first.primitives,
