@@ -196,7 +196,7 @@ def _write_blend(g: Any, blend: Any) -> None:
             g.create_dataset(key, data=np.asarray(blend.tuned[key], dtype=np.float64))
 
 
-def _read_blend(f: Any, p: Path, n_levels: int, data: Any) -> Any:
+def _read_blend(f: Any, p: Path, data: Any) -> Any:
     """The :class:`~prioctl.laws.law.Blend` of a ``law/3`` file, its weights checked."""
     from prioctl.laws.law import Blend, BlendWeightsError, check_weights
 
@@ -454,7 +454,7 @@ def _parse(
             if "command_min" in g.attrs and "command_max" in g.attrs
             else None
         )
-        blend = _read_blend(f, p, len(levels), data) if fmt == SOFT_FORMAT else None
+        blend = _read_blend(f, p, data) if fmt == SOFT_FORMAT else None
         law = PrioritizedLaw(
             order=order,
             primitives=dict(zip(names, dims, strict=True)),
